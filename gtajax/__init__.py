@@ -1,0 +1,1 @@
+"""gtajax: Good Time to Ask in JAX."""
