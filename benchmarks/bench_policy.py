@@ -1,0 +1,152 @@
+"""Throughput of the actor-critic: forward and forward+backward samples/s.
+
+forward   : one rollout step, ``apply_policy`` on a batch of B environments.
+fwd+bwd   : ``value_and_grad`` of the PPO loss over a minibatch of B samples laid out as
+            ``[T=32, B/32]`` sequences (as the PPO update sees them), plus one Adam step.
+
+    python benchmarks/bench_policy.py                      # default config, 32 and 64 px
+    python benchmarks/bench_policy.py --variants           # also the sizes compared in the notes
+
+Prints a table and writes benchmarks/results/policy.json. Medians over repeats after compile.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm
+from gtajax.learn.policy import (PolicyConfig, apply_policy, init_policy, initial_hidden,
+                                 num_params)
+from gtajax.learn.ppo import PPOLossConfig, make_ppo_loss
+
+SEQ_LEN = 32
+
+
+def fake_obs(key, cfg: PolicyConfig, lead: tuple[int, ...]):
+    s = cfg.image_size
+    k = jax.random.split(key, 6)
+    obs = {
+        "rgb": jax.random.randint(k[0], lead + (s, s, 3), 0, 256).astype(jnp.uint8),
+        "depth": jax.random.uniform(k[1], lead + (s, s), maxval=6.0),
+        "target_embedding": jax.random.normal(k[2], lead + (cfg.embedding_dim,)),
+        "teacher_present": (jax.random.uniform(k[3], lead) > 0.5).astype(jnp.float32),
+        "prev_action": jax.random.randint(k[4], lead, -1, cfg.num_actions),
+    }
+    if cfg.use_mask:
+        obs["mask"] = (jax.random.uniform(k[5], lead + (s, s)) > 0.9).astype(jnp.float32)
+    if cfg.use_feedback_scalar:
+        obs["feedback_scalar"] = jnp.zeros(lead, jnp.float32)
+    if cfg.use_feedback_embedding:
+        obs["feedback_embedding"] = jax.random.normal(k[5], lead + (cfg.embedding_dim,))
+    return obs
+
+
+def timeit(fn, args, repeats):
+    out = fn(*args)
+    jax.block_until_ready(out)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def bench(cfg: PolicyConfig, batch: int, repeats: int):
+    key = jax.random.PRNGKey(0)
+    params = init_policy(key, cfg)
+
+    fwd = jax.jit(lambda p, o, h, r: apply_policy(p, cfg, o, h, r))
+    obs = fake_obs(key, cfg, (batch,))
+    h = initial_hidden(cfg, batch)
+    reset = jnp.zeros((batch,), jnp.float32)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fwd(params, obs, h, reset))
+    fwd_compile = time.perf_counter() - t0
+    t_fwd = timeit(fwd, (params, obs, h, reset), repeats)
+
+    loss_fn = make_ppo_loss(cfg, PPOLossConfig())
+    nb = batch // SEQ_LEN
+    shape = (SEQ_LEN, nb)
+    ks = jax.random.split(key, 4)
+    mb = {
+        "obs": fake_obs(ks[0], cfg, shape),
+        "resets": (jax.random.uniform(ks[1], shape) > 0.98).astype(jnp.float32),
+        "hidden0": initial_hidden(cfg, nb),
+        "actions": jax.random.randint(ks[2], shape, 0, cfg.num_actions),
+        "old_log_probs": jnp.full(shape, -np.log(cfg.num_actions), jnp.float32),
+        "old_values": jnp.zeros(shape),
+        "advantages": jax.random.normal(ks[3], shape),
+        "returns": jax.random.normal(ks[3], shape),
+    }
+
+    def train_step(p, opt, b):
+        (loss, aux), g = jax.value_and_grad(loss_fn, has_aux=True)(p, b)
+        g, _ = clip_by_global_norm(g, 0.5)
+        p, opt = adam_update(g, opt, p, 3e-4)
+        return p, opt, loss
+
+    step = jax.jit(train_step)
+    opt = adam_init(params)
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(params, opt, mb))
+    bwd_compile = time.perf_counter() - t0
+    t_bwd = timeit(step, (params, opt, mb), repeats)
+    return {
+        "image_size": cfg.image_size, "batch": batch, "num_params": num_params(params),
+        "forward_samples_per_s": batch / t_fwd, "fwd_bwd_samples_per_s": batch / t_bwd,
+        "forward_ms": 1e3 * t_fwd, "fwd_bwd_ms": 1e3 * t_bwd,
+        "compile_forward_s": fwd_compile, "compile_fwd_bwd_s": bwd_compile,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--variants", action="store_true", help="also benchmark alternative sizes")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "policy.json"))
+    args = ap.parse_args()
+
+    variants = {"default": {}}
+    if args.variants:
+        variants.update({
+            "small: cnn 8/16, gru 128, 2x128": dict(encoder_channels=(8, 16), backbone=(128, 128)),
+            "paper-ish: gru 256, 2x256": dict(gru_size=256),
+            "no encoder dense": dict(encoder_dense=0),
+        })
+    rows = []
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} cpus")
+    hdr = f"{'variant':34s} {'px':>3s} {'batch':>6s} {'params':>8s} {'fwd/s':>9s} {'fwd+bwd/s':>10s} {'compile s':>10s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for name, over in variants.items():
+        for size in args.sizes:
+            cfg = dataclasses.replace(PolicyConfig(image_size=size), **over)
+            for batch in args.batches:
+                r = bench(cfg, batch, args.repeats)
+                r["variant"] = name
+                r["config"] = {k: (list(v) if isinstance(v, tuple) else v)
+                               for k, v in dataclasses.asdict(cfg).items()}
+                rows.append(r)
+                print(f"{name:34s} {size:3d} {batch:6d} {r['num_params']:8d} "
+                      f"{r['forward_samples_per_s']:9.0f} {r['fwd_bwd_samples_per_s']:10.0f} "
+                      f"{r['compile_forward_s']:4.1f}/{r['compile_fwd_bwd_s']:4.1f}", flush=True)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"jax": jax.__version__, "machine": platform.machine(), "cpus": os.cpu_count(),
+                   "seq_len": SEQ_LEN, "results": rows}, f, indent=1)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

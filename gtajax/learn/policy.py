@@ -1,0 +1,254 @@
+"""The actor-critic of DESIGN.md §6: patch-matmul CNN over RGB-D (+ mask) -> GRU -> shared
+ReLU backbone -> policy logits and value.
+
+Inputs (``obs``, a dict, batch-leading; the sequence version has ``[T, B]`` leading):
+
+==================== ======================= ================================================
+key                  dtype / shape           meaning
+==================== ======================= ================================================
+``rgb``              uint8 ``[B,H,W,3]``     colour image; scaled to ``x/255 - 0.5``
+``depth``            float32 ``[B,H,W]``     metres; clipped to 0-5 m and normalised as the
+                                             original code: ``(clip(d,0,5)/5 - 0.5) / 0.25``
+``mask``             float/bool ``[B,H,W]``  segmentation-feedback channel (``use_mask``)
+``target_embedding`` float32 ``[B,384]``     sentence embedding of the target object name
+``teacher_present``  float/bool ``[B]``      1 where the teacher is available
+``prev_action``      int32 ``[B]``           last action; ``-1`` or ``num_actions`` = "none"
+                                             (episode start). Forced to "none" where
+                                             ``reset == 1``.
+``feedback_scalar``  float32 ``[B]``         binary feedback -1/0/1 (``use_feedback_scalar``)
+``feedback_embedding`` float32 ``[B,384]``   language feedback (``use_feedback_embedding``)
+==================== ======================= ================================================
+
+Deviation (DESIGN.md §6): the paper used frozen ImageNet ResNet-18 encoders; no weights can
+be downloaded here, so a small CNN is trained from scratch, sized for CPU speed.
+
+Encoder, XLA-friendly: every image modality is unpacked with its own ``space_to_depth``
+(the uint8 RGB is transposed as bytes, then converted once) and multiplied by its own slice
+of the first-layer weight; the slices are summed. That equals one convolution over the
+concatenated RGB-D(-mask) image without ever concatenating float image channels. The
+``/255`` and ``-0.5`` of the RGB normalisation are folded into that layer's weight and bias.
+Later layers are 2x2 (or k x k) merges = ``space_to_depth`` + matmul, then flatten + dense.
+
+The reset flag (``reset[b] = 1`` at the first step of an episode) zeroes the GRU state
+before the cell.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from gtajax.learn import gru as gru_lib
+from gtajax.learn.layers import (F32, dense_apply, dense_init, patch_conv_init, relu,
+                                 space_to_depth)
+
+SQRT2 = math.sqrt(2.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture of the actor-critic. Hashable, so it can be a static ``jit`` argument.
+
+    Paper-sized model: ``PolicyConfig(gru_size=256, backbone=(256, 256))``.
+    """
+
+    image_size: int = 32
+    """Height = width of the input images (pixels). Must be divisible by the product of
+    ``encoder_patches``."""
+    use_mask: bool = False
+    """Add the segmentation-feedback mask as a 5th image channel (RGB + depth + mask)."""
+    encoder_patches: tuple[int, ...] = (4, 2)
+    """Patch (= stride) of each conv layer: 4x4 patches, then a 2x2 merge."""
+    encoder_channels: tuple[int, ...] = (16, 32)
+    """Output channels of each conv layer (same length as ``encoder_patches``)."""
+    encoder_dense: int = 256
+    """Width of the dense layer after flattening the last conv map (0 = no dense layer)."""
+    embedding_dim: int = 384
+    """Size of the input text embeddings (all-MiniLM-L6-v2: 384)."""
+    target_proj: int = 32
+    """The target embedding is projected (dense + ReLU) to this size."""
+    feedback_proj: int = 32
+    """The language-feedback embedding is projected (dense + ReLU) to this size."""
+    use_feedback_scalar: bool = False
+    """Feed ``obs["feedback_scalar"]`` (binary mode, -1/0/1)."""
+    use_feedback_embedding: bool = False
+    """Feed ``obs["feedback_embedding"]`` (language mode)."""
+    gru_size: int = 128
+    """GRU hidden size (paper-ish: 256)."""
+    backbone: tuple[int, ...] = (256, 256)
+    """Widths of the shared ReLU backbone after the GRU (paper: 2 x 256)."""
+    num_actions: int = 6
+    """Number of actions (6 without Ask, 7 with Ask)."""
+
+    def __post_init__(self):
+        if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
+            raise ValueError("encoder_patches and encoder_channels must be non-empty and of "
+                             f"equal length, got {self.encoder_patches} / {self.encoder_channels}")
+        if self.image_size % self.total_stride:
+            raise ValueError(f"image_size {self.image_size} is not divisible by the encoder's "
+                             f"total stride {self.total_stride}")
+
+    @property
+    def image_channels(self) -> int:
+        """RGB + depth (+ mask)."""
+        return 4 + int(self.use_mask)
+
+    @property
+    def total_stride(self) -> int:
+        return math.prod(self.encoder_patches)
+
+    @property
+    def encoder_grid(self) -> int:
+        return self.image_size // self.total_stride
+
+    @property
+    def encoder_out(self) -> int:
+        if self.encoder_dense:
+            return self.encoder_dense
+        return self.encoder_grid ** 2 * self.encoder_channels[-1]
+
+    @property
+    def gru_input_size(self) -> int:
+        n = self.encoder_out + self.target_proj + 1 + (self.num_actions + 1)
+        if self.use_feedback_scalar:
+            n += 1
+        if self.use_feedback_embedding:
+            n += self.feedback_proj
+        return n
+
+
+# ----------------------------------------------------------------------------- init
+def init_policy(key, cfg: PolicyConfig):
+    """Parameter pytree (nested dicts of float32 arrays)."""
+    keys = iter(jax.random.split(key, 16 + len(cfg.encoder_patches) + len(cfg.backbone)))
+    enc = {}
+    k0, c0 = cfg.encoder_patches[0], cfg.encoder_channels[0]
+    # First layer: one conv over RGB-D(-M), stored as per-modality row blocks of the same
+    # orthogonal [k*k*C, c0] matrix (rows ordered (dy, dx, c) within each block).
+    w0 = patch_conv_init(next(keys), k0, cfg.image_channels, c0)["w"]
+    w0 = w0.reshape(k0, k0, cfg.image_channels, c0)
+    enc["conv0"] = {
+        "w_rgb": w0[:, :, 0:3].reshape(k0 * k0 * 3, c0),
+        "w_depth": w0[:, :, 3:4].reshape(k0 * k0, c0),
+        "b": jnp.zeros((c0,), F32),
+    }
+    if cfg.use_mask:
+        enc["conv0"]["w_mask"] = w0[:, :, 4:5].reshape(k0 * k0, c0)
+    c_prev = c0
+    for i, (k, c) in enumerate(zip(cfg.encoder_patches[1:], cfg.encoder_channels[1:]), start=1):
+        enc[f"conv{i}"] = patch_conv_init(next(keys), k, c_prev, c)
+        c_prev = c
+    if cfg.encoder_dense:
+        enc["dense"] = dense_init(next(keys), cfg.encoder_grid ** 2 * c_prev, cfg.encoder_dense)
+    params = {"encoder": enc,
+              "target": dense_init(next(keys), cfg.embedding_dim, cfg.target_proj)}
+    if cfg.use_feedback_embedding:
+        params["feedback"] = dense_init(next(keys), cfg.embedding_dim, cfg.feedback_proj)
+    params["gru"] = gru_lib.gru_init(next(keys), cfg.gru_input_size, cfg.gru_size)
+    n = cfg.gru_size
+    backbone = {}
+    for i, w in enumerate(cfg.backbone):
+        backbone[f"layer{i}"] = dense_init(next(keys), n, w)
+        n = w
+    params["backbone"] = backbone
+    params["pi"] = dense_init(next(keys), n, cfg.num_actions, gain=0.01)
+    params["v"] = dense_init(next(keys), n, 1, gain=1.0)
+    return params
+
+
+def initial_hidden(cfg: PolicyConfig, batch: int):
+    return gru_lib.gru_initial_state(batch, cfg.gru_size)
+
+
+# ----------------------------------------------------------------------------- pieces
+def normalise_depth(depth):
+    """metres -> ``(clip(d, 0, 5)/5 - 0.5)/0.25`` (mean 0.5, std 0.25 of the original)."""
+    return jnp.clip(depth.astype(F32), 0.0, 5.0) * (1.0 / (5.0 * 0.25)) - 0.5 / 0.25
+
+
+def encode_image(enc, cfg: PolicyConfig, rgb, depth, mask=None):
+    """``rgb [N,H,W,3] uint8``, ``depth [N,H,W]``, ``mask [N,H,W]`` -> features ``[N, F]``."""
+    n = rgb.shape[0]
+    k0 = cfg.encoder_patches[0]
+    p0 = enc["conv0"]
+    # RGB: transpose bytes, convert once; fold /255 and -0.5 into weight and bias.
+    x_rgb = space_to_depth(rgb, k0).astype(F32)
+    w_rgb = p0["w_rgb"] * (1.0 / 255.0)
+    bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
+    h = x_rgb @ w_rgb
+    h = h + space_to_depth(normalise_depth(depth)[..., None], k0) @ p0["w_depth"]
+    if cfg.use_mask:
+        h = h + space_to_depth(mask.astype(F32)[..., None], k0) @ p0["w_mask"]
+    h = relu(h + bias)
+    for i, k in enumerate(cfg.encoder_patches[1:], start=1):
+        p = enc[f"conv{i}"]
+        h = relu(space_to_depth(h, k) @ p["w"] + p["b"])
+    h = h.reshape(n, -1)
+    if cfg.encoder_dense:
+        h = relu(dense_apply(enc["dense"], h))
+    return h
+
+
+def _prev_action_onehot(cfg: PolicyConfig, prev_action, reset):
+    a = jnp.asarray(prev_action, jnp.int32)
+    none = (a < 0) | (a >= cfg.num_actions)
+    if reset is not None:
+        none = none | (jnp.asarray(reset, F32) > 0.5)
+    a = jnp.where(none, cfg.num_actions, a)
+    return jax.nn.one_hot(a, cfg.num_actions + 1, dtype=F32)
+
+
+def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
+    """Everything before the GRU, for a flat batch ``[N, ...]`` -> ``[N, gru_input_size]``."""
+    feats = [encode_image(params["encoder"], cfg, obs["rgb"], obs["depth"], obs.get("mask")),
+             relu(dense_apply(params["target"], obs["target_embedding"].astype(F32))),
+             jnp.asarray(obs["teacher_present"], F32)[:, None],
+             _prev_action_onehot(cfg, obs["prev_action"], reset)]
+    if cfg.use_feedback_scalar:
+        feats.append(jnp.asarray(obs["feedback_scalar"], F32)[:, None])
+    if cfg.use_feedback_embedding:
+        feats.append(relu(dense_apply(params["feedback"], obs["feedback_embedding"].astype(F32))))
+    return jnp.concatenate(feats, axis=-1)
+
+
+def heads(params, h):
+    """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
+    for i in range(len(params["backbone"])):
+        h = relu(dense_apply(params["backbone"][f"layer{i}"], h))
+    return dense_apply(params["pi"], h), dense_apply(params["v"], h)[..., 0]
+
+
+# ----------------------------------------------------------------------------- apply
+def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
+    """One step for a batch: returns ``(logits [B, A], value [B], new_hidden [B, H])``.
+
+    ``reset [B]`` = 1 at an episode's first step: the hidden state is zeroed before the GRU
+    and ``prev_action`` is read as "none".
+    """
+    x = gru_inputs(params, cfg, obs, reset)
+    h = gru_lib.gru_apply(params["gru"], x, hidden, reset)
+    logits, value = heads(params, h)
+    return logits, value, h
+
+
+def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets):
+    """Sequences for the PPO update: ``obs_seq`` leaves ``[T, B, ...]``, ``hidden0 [B, H]``
+    (the state before step 0), ``resets [T, B]``.
+
+    Returns ``(logits [T, B, A], values [T, B], hidden_T [B, H])``, identical to calling
+    :func:`apply_policy` T times. The encoder, the GRU input projection and the heads run
+    on all T*B rows at once; only the recurrent matmul is scanned.
+    """
+    t, b = resets.shape
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((t * b,) + x.shape[2:]), obs_seq)
+    x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
+    xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
+    hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
+    logits, values = heads(params, hs)
+    return logits, values, h_last
+
+
+def num_params(params) -> int:
+    return sum(int(x.size) for x in jax.tree_util.tree_leaves(params))

@@ -1,0 +1,168 @@
+"""Composing the per-episode objects into a frame: exact ray–box tests, separable (DESIGN.md §2).
+
+Objects are axis-aligned boxes.  Yaw is a multiple of 90°, so in the camera-aligned world basis
+(``gtajax.render.camera``) a box stays axis-aligned and a pixel's ray has its lateral component
+set by the column alone and its forward and vertical components by the row alone.  The slab
+test of a box then splits into a per-column interval and a per-row interval,
+
+    near = max(col_near[c], row_near[r]),   far = min(col_far[c], row_far[r]),
+
+so each object costs a handful of operations per pixel on top of O(H + W) work — an exact
+intersection, no sampling.  The depth test against the frame's current depth composes objects
+in any order.  Small objects also leave their area coverage in the colour (anti-aliasing), so a
+target a pixel wide still changes the image even where no pixel centre hits it.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax.render import camera
+from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
+
+AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
+
+
+class RayTables:
+    """Per-resolution constants: column and row ray components, and pixel edges for coverage."""
+
+    def __init__(self, resolution: int):
+        self.resolution = resolution
+        u, v = camera.pixel_coords(resolution)
+        fwd, up = camera.row_components(resolution)
+        self.u = jnp.asarray(u)  # [W]
+        self.fwd = jnp.asarray(fwd)  # [4, H]
+        self.up = jnp.asarray(up)  # [4, H]
+        self.pitch = jnp.asarray(np.radians(camera.PITCH_DEG).astype(np.float32))
+        self.tan = float(np.tan(np.radians(camera.FOV_DEG) / 2))
+
+
+def _slab(lo, hi, d):
+    """Interval of t where ``lo <= t·d <= hi`` (lo/hi relative to the origin)."""
+    safe = jnp.where(d == 0, 1.0, d)
+    t1 = lo / safe
+    t2 = hi / safe
+    inside = (lo <= 0) & (hi >= 0)
+    near = jnp.where(d == 0, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+    far = jnp.where(d == 0, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+    return near, far
+
+
+def _coverage(a, b, n):
+    """Fraction of each of ``n`` unit pixel intervals [i, i+1) covered by [a, b]."""
+    i = jnp.arange(n, dtype=jnp.float32)
+    return jnp.clip(jnp.minimum(b, i + 1) - jnp.maximum(a, i), 0.0, 1.0)
+
+
+def compose(
+    tables: RayTables,
+    rgbc,
+    depth,
+    cam,
+    yaw,
+    pitch,
+    lo,
+    hi,
+    rgb,
+    cls,
+    visible=None,
+    antialias: bool = True,
+):
+    """Add object boxes to one frame.
+
+    Args:
+      rgbc: uint32 [H, W] packed colour+class of the static scene; depth: float32 [H, W].
+      cam: float32 [3] camera position (local metres); yaw, pitch: int32 indices.
+      lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O].
+      visible: optional bool [O]; hidden objects are skipped.
+    Returns:
+      (rgbc, depth, hit_any [O]) — the composed frame and, per object, whether any pixel centre
+      shows it in the final image (after all depth tests).
+    """
+    n = tables.resolution
+    ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
+    sg_r = jnp.asarray(camera.RIGHT_SIGN, jnp.float32)[yaw]
+    ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
+    sg_f = jnp.asarray(camera.FORWARD_SIGN, jnp.float32)[yaw]
+    u = tables.u
+    fw = tables.fwd[pitch]
+    up = tables.up[pitch]
+    th = tables.pitch[pitch]
+    ct, st = jnp.cos(th), jnp.sin(th)
+    num = lo.shape[0]
+    owner = jnp.full((n, n), -1, jnp.int32)
+    for o in range(num):
+        rel_lo = lo[o] - cam
+        rel_hi = hi[o] - cam
+        a = sg_r * rel_lo[ax_r]
+        b = sg_r * rel_hi[ax_r]
+        lat_lo, lat_hi = jnp.minimum(a, b), jnp.maximum(a, b)
+        a = sg_f * rel_lo[ax_f]
+        b = sg_f * rel_hi[ax_f]
+        f_lo, f_hi = jnp.minimum(a, b), jnp.maximum(a, b)
+        y_lo, y_hi = rel_lo[1], rel_hi[1]
+        cn, cf = _slab(lat_lo, lat_hi, u)  # [W]
+        fn, ff = _slab(f_lo, f_hi, fw)  # [H]
+        vn, vf = _slab(y_lo, y_hi, up)  # [H]
+        rn = jnp.maximum(fn, vn)
+        rf = jnp.minimum(ff, vf)
+        # face shading: lateral face (column term), else vertical or forward face (row term)
+        col_shade = jnp.asarray(FACE_SHADE)[ax_r, (u * sg_r > 0).astype(jnp.int32)]
+        row_vert = vn >= fn
+        row_shade = jnp.where(
+            row_vert,
+            jnp.asarray(FACE_SHADE)[1, (up > 0).astype(jnp.int32)],
+            jnp.asarray(FACE_SHADE)[ax_f, (fw * sg_f > 0).astype(jnp.int32)],
+        )
+        col_px = pack(*[shade_rgb(rgb[o, c], col_shade) for c in range(3)], jnp.broadcast_to(cls[o], (n,)))
+        row_px = pack(*[shade_rgb(rgb[o, c], row_shade) for c in range(3)], jnp.broadcast_to(cls[o], (n,)))
+        near = jnp.maximum(cn[None, :], rn[:, None])
+        far = jnp.minimum(cf[None, :], rf[:, None])
+        hit = (near <= far) & (near > 0) & (near < depth)
+        if visible is not None:
+            hit = hit & visible[o]
+        px = jnp.where(cn[None, :] > rn[:, None], col_px[None, :], row_px[:, None])
+        if antialias:
+            rgbc = _blend_small(tables, rgbc, depth, hit, px, rel_lo, rel_hi, ax_r, sg_r, ax_f, sg_f, ct, st, visible, o)
+        rgbc = jnp.where(hit, px, rgbc)
+        depth = jnp.where(hit, near, depth)
+        owner = jnp.where(hit, o, owner)
+    hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
+    return rgbc, depth, hit_any, owner
+
+
+def _blend_small(tables, rgbc, depth, hit, px, rel_lo, rel_hi, ax_r, sg_r, ax_f, sg_f, ct, st, visible, o):
+    """Blend a small object's pixel coverage into the colour where no pixel centre hits it."""
+    n = tables.resolution
+    corners = jnp.stack(
+        [
+            jnp.stack([x, y, z])
+            for x in (rel_lo[0], rel_hi[0])
+            for y in (rel_lo[1], rel_hi[1])
+            for z in (rel_lo[2], rel_hi[2])
+        ]
+    )  # [8, 3]
+    lat = sg_r * corners[:, ax_r]
+    fwd0 = sg_f * corners[:, ax_f]
+    vert0 = corners[:, 1]
+    zc = ct * fwd0 - st * vert0  # optical-axis depth
+    yc = st * fwd0 + ct * vert0
+    ok = jnp.all(zc > 0.05)
+    zs = jnp.maximum(zc, 0.05)
+    scale = n / (2 * tables.tan)
+    px_u = lat / zs * scale + n / 2  # column coordinate
+    px_v = n / 2 - yc / zs * scale  # row coordinate
+    u0, u1 = jnp.min(px_u), jnp.max(px_u)
+    v0, v1 = jnp.min(px_v), jnp.max(px_v)
+    small = ok & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
+    if visible is not None:
+        small = small & visible[o]
+    cov = _coverage(v0, v1, n)[:, None] * _coverage(u0, u1, n)[None, :]
+    w = jnp.where(small & ~hit & (jnp.min(zc) < depth), cov, 0.0)
+    out = []
+    for s in (0, 8, 16):
+        a = ((rgbc >> s) & 255).astype(jnp.float32)
+        b = ((px >> s) & 255).astype(jnp.float32)
+        out.append(jnp.floor(a + w * (b - a) + 0.5).astype(jnp.uint32) << s)
+    return out[0] | out[1] | out[2] | (rgbc & jnp.uint32(0xFF000000))

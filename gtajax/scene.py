@@ -1,0 +1,127 @@
+"""Everything the step needs about one kitchen at one resolution, derived once at load.
+
+``build_scene(kitchen, resolution)`` adds to a loaded kitchen (``gtajax.world.kitchen``):
+
+- the placement slots ``P_s`` — candidate slots from which success is possible (some navigable
+  pose within 1.0 m sees them, DESIGN.md §1);
+- the per-pose visibility bitmask ``in(obs_view, p)`` over ``P_s`` (DESIGN.md §2);
+- the geodesic shortest path from the start to the nearest cell from which success is possible,
+  per slot (SPL's ``l_i``, DESIGN.md §5);
+- the per-pose cache of the static render (depth and packed colour+class per pixel).
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax.render import camera
+from gtajax.render.camera import POSES_PER_CELL, check_resolution
+from gtajax.render.raycast import distance_table
+from gtajax.render.static import StaticTables, pose_rays, render_static_poses, static_tables
+from gtajax.render.visibility import SLOT_LIFT, SUCCESS_DISTANCE, slot_visibility
+from gtajax.world import navigation
+from gtajax.world.kitchen import Kitchen, load_kitchen
+from gtajax.world.materials import CLASS_ID
+from gtajax.world.spec import CAMERA_HEIGHT, CELL, KitchenError
+
+
+@dataclass
+class Scene:
+    kitchen: Kitchen
+    resolution: int
+    cams: np.ndarray  # float32 [N, 3] camera position per navigable cell
+    slots: np.ndarray  # float32 [S, 3] P_s: (x, surface y, z)
+    visible: np.ndarray  # bool [N·16, S] in(obs_view, p) per pose (cell·16 + yaw·4 + pitch)
+    success_cells: np.ndarray  # bool [N, S] cells from which the slot can be seen within 1.0 m
+    shortest: np.ndarray  # float32 [S] metres from the start to the nearest success cell
+    static: StaticTables
+    cache_depth: jax.Array | None  # float32 [N·16, P]
+    cache_rgbc: jax.Array | None  # uint32 [N·16, P]
+    build_seconds: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.kitchen.name
+
+    @property
+    def num_poses(self) -> int:
+        return len(self.cams) * POSES_PER_CELL
+
+    def pose_index(self, cell: int, yaw: int, pitch: int) -> int:
+        return (cell * camera.NUM_YAWS + yaw) * camera.NUM_PITCHES + pitch
+
+    def cell_index(self, i: int, j: int) -> int:
+        """Index of navigable cell (i, j); KitchenError if it is off the navigable grid."""
+        hit = np.nonzero((self.kitchen.cells[:, 0] == i) & (self.kitchen.cells[:, 1] == j))[0]
+        if len(hit) == 0:
+            ncx, ncz = self.kitchen.navigable.shape
+            raise KitchenError(
+                f"pose cell ({i}, {j}) is not navigable in {self.name} (grid {ncx}×{ncz}, "
+                f"{len(self.kitchen.cells)} navigable cells)"
+            )
+        return int(hit[0])
+
+    @property
+    def cache_bytes(self) -> int:
+        if self.cache_depth is None:
+            return 0
+        return int(self.cache_depth.nbytes + self.cache_rgbc.nbytes)
+
+
+@functools.partial(jax.jit, static_argnames=("resolution",))
+def _build_cache(st: StaticTables, cams, resolution: int):
+    rays = pose_rays(resolution)
+    n = cams.shape[0]
+    all_cams = jnp.repeat(cams, POSES_PER_CELL, axis=0)
+    dir_index = jnp.tile(jnp.arange(POSES_PER_CELL, dtype=jnp.int32), n)
+    return render_static_poses(st, all_cams, dir_index, rays, chunk=max(1, 16384 // (resolution * resolution)))
+
+
+def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True) -> Scene:
+    resolution = check_resolution(resolution)
+    if not isinstance(kitchen, Kitchen):
+        kitchen = load_kitchen(kitchen)
+    t0 = time.perf_counter()
+    vox = kitchen.voxels
+    table = distance_table(vox.grid)
+    st = static_tables(table, vox.rgb, vox.class_id, vox.origin, vox.voxel, CLASS_ID["floor"])
+    xz = kitchen.cell_centres()
+    cams = np.stack([xz[:, 0], np.full(len(xz), CAMERA_HEIGHT, np.float32), xz[:, 1]], 1).astype(np.float32)
+
+    cand = kitchen.candidate_slots
+    points = cand + np.array([0.0, SLOT_LIFT, 0.0], np.float32)
+    vis = slot_visibility(st.table, vox.origin, vox.voxel, cams, points)  # [N, 16, S]
+    dist = np.linalg.norm(points[None, :, :] - cams[:, None, :], axis=-1)  # [N, S]
+    success = vis.any(axis=1) & (dist <= SUCCESS_DISTANCE)
+    keep = success.any(axis=0)
+    if not keep.any():
+        raise KitchenError(f"kitchen {kitchen.spec.source}: no slot is reachable (success impossible everywhere)")
+    cand, vis, success = cand[keep], vis[:, :, keep], success[:, keep]
+
+    bfs = navigation.bfs_distances(kitchen.navigable, tuple(kitchen.cells[kitchen.start_cell]))
+    cell_d = bfs[kitchen.cells[:, 0], kitchen.cells[:, 1]].astype(np.float64)  # [N]
+    shortest = np.where(success, cell_d[:, None], np.inf).min(axis=0) * CELL
+
+    cache_depth = cache_rgbc = None
+    if cache:
+        cache_depth, cache_rgbc = _build_cache(st, jnp.asarray(cams), resolution)
+        cache_depth.block_until_ready()
+    return Scene(
+        kitchen=kitchen,
+        resolution=resolution,
+        cams=cams,
+        slots=cand,
+        visible=vis.reshape(-1, vis.shape[-1]),
+        success_cells=success,
+        shortest=shortest.astype(np.float32),
+        static=st,
+        cache_depth=cache_depth,
+        cache_rgbc=cache_rgbc,
+        build_seconds=time.perf_counter() - t0,
+    )

@@ -1,0 +1,509 @@
+"""Tests of the plain-JAX learning blocks: layers, GRU, categorical, Adam, GAE/PPO, policy.
+
+References are independent: NumPy hand computations, slow Python loops, and
+``lax.conv_general_dilated`` for the patch-matmul convolution.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gtajax.learn import distributions as dist
+from gtajax.learn import gru as gru_lib
+from gtajax.learn import layers
+from gtajax.learn.adam import (adam_init, adam_update, clip_by_global_norm, global_norm,
+                               linear_schedule)
+from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, encode_image,
+                                 init_policy, initial_hidden)
+from gtajax.learn.ppo import PPOLossConfig, gae, make_ppo_loss, ppo_loss_from_outputs
+
+RNG = np.random.default_rng(0)
+
+
+# ----------------------------------------------------------------------------- layers
+def test_dense_and_relu_hand_values():
+    p = {"w": jnp.array([[1.0, -2.0], [0.5, 3.0]]), "b": jnp.array([0.25, -1.0])}
+    x = jnp.array([[2.0, 4.0]])
+    # [2*1 + 4*0.5 + 0.25, 2*-2 + 4*3 - 1] = [4.25, 7]
+    np.testing.assert_allclose(layers.dense_apply(p, x), [[4.25, 7.0]])
+    np.testing.assert_allclose(layers.relu(jnp.array([-1.0, 0.0, 2.5])), [0.0, 0.0, 2.5])
+
+
+def test_dense_init_shapes_and_zero_bias():
+    p = layers.dense_init(jax.random.PRNGKey(0), 5, 3)
+    assert p["w"].shape == (5, 3) and p["b"].shape == (3,)
+    assert p["w"].dtype == jnp.float32
+    assert np.all(np.asarray(p["b"]) == 0)
+
+
+@pytest.mark.parametrize("shape", [(6, 4), (4, 6), (5, 5)])
+def test_orthogonal_gain(shape):
+    gain = 1.7
+    w = np.asarray(layers.orthogonal(jax.random.PRNGKey(1), shape, gain))
+    small = min(shape)
+    gram = w.T @ w if shape[0] >= shape[1] else w @ w.T
+    np.testing.assert_allclose(gram, gain ** 2 * np.eye(small), atol=1e-5)
+
+
+def test_lecun_and_he_scale():
+    w = np.asarray(layers.lecun_normal(jax.random.PRNGKey(2), (400, 300)))
+    h = np.asarray(layers.he_normal(jax.random.PRNGKey(3), (400, 300)))
+    assert abs(w.std() - np.sqrt(1 / 400)) < 0.05 * np.sqrt(1 / 400)
+    assert abs(h.std() - np.sqrt(2 / 400)) < 0.05 * np.sqrt(2 / 400)
+
+
+def test_layer_norm_vs_numpy():
+    x = RNG.normal(size=(3, 7)).astype(np.float32)
+    p = {"scale": jnp.asarray(RNG.normal(size=7), jnp.float32),
+         "bias": jnp.asarray(RNG.normal(size=7), jnp.float32)}
+    ref = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-5)
+    ref = ref * np.asarray(p["scale"]) + np.asarray(p["bias"])
+    np.testing.assert_allclose(layers.layer_norm_apply(p, jnp.asarray(x)), ref, atol=1e-5)
+
+
+def test_space_to_depth_order():
+    x = np.arange(2 * 4 * 4 * 3).reshape(2, 4, 4, 3)
+    y = np.asarray(layers.space_to_depth(jnp.asarray(x), 2))
+    assert y.shape == (2, 2, 2, 12)
+    # patch (i=1, j=0) of image 1, entry (dy=1, dx=1, c=2)
+    assert y[1, 1, 0, (1 * 2 + 1) * 3 + 2] == x[1, 3, 1, 2]
+
+
+@pytest.mark.parametrize("k,c_in,c_out,hw", [(4, 4, 16, 16), (2, 16, 32, 8), (3, 2, 5, 9)])
+def test_patch_conv_equals_lax_conv(k, c_in, c_out, hw):
+    key = jax.random.PRNGKey(k)
+    p = layers.patch_conv_init(key, k, c_in, c_out)
+    p["b"] = jnp.asarray(RNG.normal(size=c_out), jnp.float32)
+    x = jnp.asarray(RNG.normal(size=(3, hw, hw, c_in)), jnp.float32)
+    ours = layers.patch_conv_apply(p, x, k)
+    kernel = p["w"].reshape(k, k, c_in, c_out)
+    ref = jax.lax.conv_general_dilated(x, kernel, window_strides=(k, k), padding="VALID",
+                                       dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                       precision=jax.lax.Precision.HIGHEST) + p["b"]
+    assert ours.shape == (3, hw // k, hw // k, c_out)
+    np.testing.assert_allclose(ours, ref, atol=1e-4, rtol=1e-4)
+
+
+# ----------------------------------------------------------------------------- distributions
+def _np_log_softmax(z):
+    z = z - z.max(-1, keepdims=True)
+    return z - np.log(np.exp(z).sum(-1, keepdims=True))
+
+
+def test_categorical_log_prob_entropy_vs_numpy():
+    logits = RNG.normal(size=(5, 6)).astype(np.float32) * 2
+    acts = RNG.integers(0, 6, size=5)
+    lp = _np_log_softmax(logits.astype(np.float64))
+    np.testing.assert_allclose(dist.log_prob(jnp.asarray(logits), jnp.asarray(acts)),
+                               lp[np.arange(5), acts], atol=1e-5)
+    np.testing.assert_allclose(dist.entropy(jnp.asarray(logits)),
+                               -(np.exp(lp) * lp).sum(-1), atol=1e-5)
+
+
+def test_categorical_masking():
+    logits = RNG.normal(size=(4, 7)).astype(np.float32)
+    mask = np.ones((4, 7), bool)
+    mask[:, 6] = False
+    mask[1, :3] = False
+    lp_ref = _np_log_softmax(np.where(mask, logits, -np.inf).astype(np.float64))
+    p_ref = np.exp(lp_ref)
+    ent_ref = -np.where(mask, p_ref * np.where(mask, lp_ref, 0), 0).sum(-1)
+    acts = np.array([0, 4, 2, 5])
+    np.testing.assert_allclose(dist.log_prob(jnp.asarray(logits), jnp.asarray(acts), mask),
+                               lp_ref[np.arange(4), acts], atol=1e-5)
+    ent = dist.entropy(jnp.asarray(logits), mask)
+    np.testing.assert_allclose(ent, ent_ref, atol=1e-5)
+    # gradients through masked entropy are finite
+    g = jax.grad(lambda z: dist.entropy(z, mask).sum())(jnp.asarray(logits))
+    assert np.all(np.isfinite(np.asarray(g)))
+    # samples never pick a masked action; mode respects the mask
+    s = np.asarray(dist.sample(jax.random.PRNGKey(0), jnp.tile(jnp.asarray(logits), (500, 1)),
+                               np.tile(mask, (500, 1))))
+    assert np.all(np.tile(mask, (500, 1))[np.arange(2000), s])
+    assert np.all(mask[np.arange(4), np.asarray(dist.mode(jnp.asarray(logits), mask))])
+
+
+def test_categorical_sample_frequencies():
+    logits = jnp.log(jnp.array([0.1, 0.2, 0.7]))
+    s = np.asarray(dist.sample(jax.random.PRNGKey(3), jnp.tile(logits, (20000, 1))))
+    freq = np.bincount(s, minlength=3) / s.size
+    np.testing.assert_allclose(freq, [0.1, 0.2, 0.7], atol=0.015)
+    assert s.dtype == np.int32
+
+
+# ----------------------------------------------------------------------------- Adam
+def _np_adam(params, grads_seq, lr, b1=0.9, b2=0.999, eps=1e-5):
+    p = params.astype(np.float64).copy()
+    m = np.zeros_like(p)
+    v = np.zeros_like(p)
+    for t, g in enumerate(grads_seq, start=1):
+        m = b1 * m + (1 - b1) * g
+        v = b2 * v + (1 - b2) * g * g
+        mhat = m / (1 - b1 ** t)
+        vhat = v / (1 - b2 ** t)
+        p = p - lr * mhat / (np.sqrt(vhat) + eps)
+    return p
+
+
+def test_adam_two_steps_vs_numpy():
+    p0 = RNG.normal(size=(3, 2)).astype(np.float32)
+    g1 = RNG.normal(size=(3, 2)).astype(np.float32)
+    g2 = RNG.normal(size=(3, 2)).astype(np.float32) * 0.1
+    params = {"a": jnp.asarray(p0), "b": {"c": jnp.asarray(p0[0])}}
+    state = adam_init(params)
+    lr = 1e-2
+    p1, state = adam_update({"a": jnp.asarray(g1), "b": {"c": jnp.asarray(g1[0])}}, state, params, lr)
+    # step 1 with bias correction: update = lr * g/(|g| + eps) ~ lr * sign(g)
+    np.testing.assert_allclose(p1["a"], _np_adam(p0, [g1], lr), atol=1e-6)
+    np.testing.assert_allclose(p1["b"]["c"], _np_adam(p0[0], [g1[0]], lr), atol=1e-6)
+    p2, state = adam_update({"a": jnp.asarray(g2), "b": {"c": jnp.asarray(g2[0])}}, state, p1, lr)
+    np.testing.assert_allclose(p2["a"], _np_adam(p0, [g1, g2], lr), atol=1e-6)
+    assert int(state["count"]) == 2
+
+
+def test_linear_schedule():
+    sched = linear_schedule(3e-4, 100)
+    np.testing.assert_allclose(sched(0), 3e-4)
+    np.testing.assert_allclose(sched(50), 1.5e-4, rtol=1e-6)
+    np.testing.assert_allclose(sched(100), 0.0, atol=1e-12)
+    np.testing.assert_allclose(sched(150), 0.0, atol=1e-12)
+    np.testing.assert_allclose(linear_schedule(1.0, 4, end_lr=0.2)(1), 0.8, rtol=1e-6)
+    with pytest.raises(ValueError):
+        linear_schedule(1.0, 0)
+
+
+def test_clip_by_global_norm():
+    g = {"a": jnp.array([3.0, 0.0]), "b": jnp.array([[4.0]])}  # norm 5
+    np.testing.assert_allclose(global_norm(g), 5.0)
+    c, n = clip_by_global_norm(g, 0.5)
+    np.testing.assert_allclose(n, 5.0)
+    np.testing.assert_allclose(c["a"], [0.3, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(c["b"], [[0.4]], rtol=1e-6)
+    np.testing.assert_allclose(global_norm(c), 0.5, rtol=1e-6)
+    small, _ = clip_by_global_norm({"a": jnp.array([0.1, 0.2])}, 0.5)
+    np.testing.assert_allclose(small["a"], [0.1, 0.2])  # untouched below the limit
+
+
+# ----------------------------------------------------------------------------- GAE / PPO
+def _slow_gae(r, v, d, last_v, gamma, lam):
+    t_len, b = r.shape
+    adv = np.zeros((t_len, b))
+    for j in range(b):
+        running = 0.0
+        for t in reversed(range(t_len)):
+            nv = last_v[j] if t == t_len - 1 else v[t + 1, j]
+            nonterm = 1.0 - d[t, j]
+            delta = r[t, j] + gamma * nv * nonterm - v[t, j]
+            running = delta + gamma * lam * nonterm * running
+            adv[t, j] = running
+    return adv, adv + v
+
+
+def test_gae_vs_python_loop():
+    t_len, b = 9, 4
+    r = RNG.normal(size=(t_len, b))
+    v = RNG.normal(size=(t_len, b))
+    d = np.zeros((t_len, b))
+    d[2, 0] = d[5, 0] = d[8, 1] = d[0, 2] = 1.0  # dones in the middle and at the end
+    last_v = RNG.normal(size=b)
+    adv, ret = gae(jnp.asarray(r, jnp.float32), jnp.asarray(v, jnp.float32), jnp.asarray(d),
+                   jnp.asarray(last_v, jnp.float32), 0.99, 0.95)
+    adv_ref, ret_ref = _slow_gae(r, v, d, last_v, 0.99, 0.95)
+    np.testing.assert_allclose(adv, adv_ref, atol=1e-5)
+    np.testing.assert_allclose(ret, ret_ref, atol=1e-5)
+    # with a done at t, advantage at t does not see anything after t
+    np.testing.assert_allclose(adv[2, 0], r[2, 0] - v[2, 0], atol=1e-6)
+
+
+def _np_ppo(logits, values, batch, clip=0.1, vclip=0.1, vf=0.5, ent=0.01):
+    lp_all = _np_log_softmax(logits.astype(np.float64))
+    n = np.arange(len(values))
+    logp = lp_all[n, batch["actions"]]
+    entropy = -(np.exp(lp_all) * lp_all).sum(-1).mean()
+    adv = batch["advantages"]
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    ratio = np.exp(logp - batch["old_log_probs"])
+    pg = -np.minimum(ratio * adv, np.clip(ratio, 1 - clip, 1 + clip) * adv).mean()
+    vc = batch["old_values"] + np.clip(values - batch["old_values"], -vclip, vclip)
+    vl = 0.5 * np.maximum((values - batch["returns"]) ** 2, (vc - batch["returns"]) ** 2).mean()
+    kl = ((ratio - 1) - np.log(ratio)).mean()
+    cf = (np.abs(ratio - 1) > clip).mean()
+    return pg + vf * vl - ent * entropy, dict(policy_loss=pg, value_loss=vl, entropy=entropy,
+                                              approx_kl=kl, clip_frac=cf)
+
+
+def test_ppo_loss_vs_numpy():
+    n, a = 6, 4
+    logits = RNG.normal(size=(n, a)).astype(np.float32)
+    values = RNG.normal(size=n).astype(np.float32)
+    actions = np.array([0, 1, 2, 3, 1, 0])
+    true_lp = _np_log_softmax(logits.astype(np.float64))[np.arange(n), actions]
+    batch = {
+        "actions": actions,
+        # old log-probs off by up to +-0.3 so some ratios are clipped on both sides
+        "old_log_probs": (true_lp + np.array([0.3, -0.3, 0.05, -0.02, 0.2, -0.15])).astype(np.float32),
+        "old_values": (values + np.array([0.5, -0.02, 0.3, -0.4, 0.0, 0.05])).astype(np.float32),
+        "advantages": RNG.normal(size=n).astype(np.float32),
+        "returns": RNG.normal(size=n).astype(np.float32),
+    }
+    loss, aux = ppo_loss_from_outputs(jnp.asarray(logits), jnp.asarray(values),
+                                      {k: jnp.asarray(v) for k, v in batch.items()},
+                                      PPOLossConfig())
+    ref_loss, ref_aux = _np_ppo(logits, values, batch)
+    np.testing.assert_allclose(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    for k, v in ref_aux.items():
+        np.testing.assert_allclose(aux[k], v, rtol=1e-4, atol=1e-6, err_msg=k)
+    assert 0 < float(aux["clip_frac"]) < 1
+
+
+# ----------------------------------------------------------------------------- GRU
+def _np_gru(p, x, h):
+    p = {k: np.asarray(v, np.float64) for k, v in p.items()}
+    hid = h.shape[-1]
+    sig = lambda z: 1 / (1 + np.exp(-z))  # noqa: E731
+    xi = x @ p["wi"] + p["bi"]
+    hh = h @ p["wh"] + p["bh"]
+    r = sig(xi[:, :hid] + hh[:, :hid])
+    z = sig(xi[:, hid:2 * hid] + hh[:, hid:2 * hid])
+    n = np.tanh(xi[:, 2 * hid:] + r * hh[:, 2 * hid:])
+    return (1 - z) * n + z * h
+
+
+@pytest.fixture(scope="module")
+def tiny_gru():
+    p = gru_lib.gru_init(jax.random.PRNGKey(5), 3, 4)
+    p["bi"] = jnp.asarray(RNG.normal(size=12) * 0.3, jnp.float32)
+    p["bh"] = jnp.asarray(RNG.normal(size=12) * 0.3, jnp.float32)
+    return p
+
+
+def test_gru_cell_vs_numpy(tiny_gru):
+    x = RNG.normal(size=(2, 3)).astype(np.float32)
+    h = RNG.normal(size=(2, 4)).astype(np.float32) * 0.5
+    np.testing.assert_allclose(gru_lib.gru_apply(tiny_gru, jnp.asarray(x), jnp.asarray(h)),
+                               _np_gru(tiny_gru, x, h), atol=1e-5)
+
+
+def test_gru_finite_difference_gradient(tiny_gru):
+    """JAX's gradient of a loss over a reset-containing scan vs central differences of an
+    independent float64 NumPy implementation, along random directions."""
+    xs = RNG.normal(size=(5, 2, 3))
+    h0 = RNG.normal(size=(2, 4)) * 0.5
+    resets = np.zeros((5, 2))
+    resets[2, 1] = 1.0
+    tgt = RNG.normal(size=(5, 2, 4))
+
+    def f_jax(p):
+        hs, _ = gru_lib.gru_scan(p, jnp.asarray(xs, jnp.float32), jnp.asarray(h0, jnp.float32),
+                                 jnp.asarray(resets, jnp.float32))
+        return jnp.sum(jnp.square(hs - jnp.asarray(tgt, jnp.float32)))
+
+    def f_np(p):
+        h, total = h0, 0.0
+        for t in range(5):
+            h = _np_gru(p, xs[t], h * (1 - resets[t])[:, None])
+            total += np.sum((h - tgt[t]) ** 2)
+        return total
+
+    g = jax.grad(f_jax)(tiny_gru)
+    p64 = {k: np.asarray(v, np.float64) for k, v in tiny_gru.items()}
+    r = np.random.default_rng(11)
+    for _ in range(4):
+        d = {k: r.normal(size=v.shape) for k, v in p64.items()}
+        eps = 1e-5
+        fd = (f_np({k: p64[k] + eps * d[k] for k in p64})
+              - f_np({k: p64[k] - eps * d[k] for k in p64})) / (2 * eps)
+        an = sum(float(np.sum(np.asarray(g[k], np.float64) * d[k])) for k in p64)
+        assert abs(fd - an) <= 1e-4 * max(1.0, abs(fd)), (fd, an)
+
+
+def test_gru_reset_equals_fresh_start(tiny_gru):
+    t_len, b = 7, 3
+    xs = jnp.asarray(RNG.normal(size=(t_len, b, 3)), jnp.float32)
+    h0 = jnp.asarray(RNG.normal(size=(b, 4)), jnp.float32)
+    resets = np.zeros((t_len, b), np.float32)
+    resets[3, 0] = 1.0
+    resets[0, 1] = 1.0
+    hs, h_last = gru_lib.gru_scan(tiny_gru, xs, h0, jnp.asarray(resets))
+    # env 0: from step 3 equal to a fresh run from zeros over xs[3:]
+    fresh, _ = gru_lib.gru_scan(tiny_gru, xs[3:, :1], jnp.zeros((1, 4)))
+    np.testing.assert_allclose(hs[3:, :1], fresh, atol=1e-6)
+    # ... and before step 3 it differs from a zero start (the state was carried)
+    no_reset, _ = gru_lib.gru_scan(tiny_gru, xs, h0)
+    np.testing.assert_allclose(hs[:3, 0], no_reset[:3, 0], atol=1e-6)
+    assert not np.allclose(hs[3:, 0], no_reset[3:, 0], atol=1e-4)
+    # env 1: reset at step 0 ignores h0 entirely
+    fresh1, _ = gru_lib.gru_scan(tiny_gru, xs[:, 1:2], jnp.zeros((1, 4)))
+    np.testing.assert_allclose(hs[:, 1:2], fresh1, atol=1e-6)
+    # env 2: never reset == no-reset run
+    np.testing.assert_allclose(hs[:, 2], no_reset[:, 2], atol=1e-6)
+    np.testing.assert_allclose(h_last, hs[-1])
+    # the single-step apply with reset matches
+    step = gru_lib.gru_apply(tiny_gru, xs[3], hs[2], jnp.asarray(resets[3]))
+    np.testing.assert_allclose(step, hs[3], atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- policy
+TINY = PolicyConfig(image_size=8, encoder_patches=(2, 2), encoder_channels=(4, 6),
+                    encoder_dense=16, embedding_dim=10, target_proj=5, feedback_proj=3,
+                    gru_size=8, backbone=(12, 12), num_actions=7, use_mask=True,
+                    use_feedback_scalar=True, use_feedback_embedding=True)
+
+
+def _obs(cfg, lead, seed=0):
+    r = np.random.default_rng(seed)
+    s = cfg.image_size
+    return {
+        "rgb": jnp.asarray(r.integers(0, 256, size=lead + (s, s, 3)), jnp.uint8),
+        "depth": jnp.asarray(r.uniform(-1, 7, size=lead + (s, s)), jnp.float32),
+        "mask": jnp.asarray(r.uniform(size=lead + (s, s)) > 0.7),
+        "target_embedding": jnp.asarray(r.normal(size=lead + (cfg.embedding_dim,)), jnp.float32),
+        "teacher_present": jnp.asarray(r.uniform(size=lead) > 0.5),
+        "prev_action": jnp.asarray(r.integers(-1, cfg.num_actions, size=lead), jnp.int32),
+        "feedback_scalar": jnp.asarray(r.integers(-1, 2, size=lead), jnp.float32),
+        "feedback_embedding": jnp.asarray(r.normal(size=lead + (cfg.embedding_dim,)), jnp.float32),
+    }
+
+
+@pytest.fixture(scope="module")
+def tiny_policy():
+    params = jax.jit(init_policy, static_argnums=1)(jax.random.PRNGKey(0), TINY)
+    # non-zero biases so the folded normalisation is exercised
+    params["encoder"]["conv0"]["b"] = jnp.linspace(-0.3, 0.3, 4)
+    return params
+
+
+@pytest.fixture(scope="module")
+def jit_step():
+    return jax.jit(apply_policy, static_argnums=1)
+
+
+@pytest.fixture(scope="module")
+def jit_seq():
+    return jax.jit(apply_policy_seq, static_argnums=1)
+
+
+def test_policy_config_defaults_and_errors():
+    cfg = PolicyConfig()
+    assert cfg.image_size == 32 and cfg.gru_size == 128 and cfg.backbone == (256, 256)
+    assert cfg.image_channels == 4 and PolicyConfig(use_mask=True).image_channels == 5
+    hash(cfg)
+    with pytest.raises(ValueError):
+        PolicyConfig(image_size=30)
+    with pytest.raises(ValueError):
+        PolicyConfig(encoder_patches=(4,), encoder_channels=(16, 32))
+
+
+def test_encoder_equals_one_conv_over_concatenated_channels(tiny_policy):
+    cfg = TINY
+    obs = _obs(cfg, (3,))
+    enc = tiny_policy["encoder"]
+    ours = encode_image(enc, cfg, obs["rgb"], obs["depth"], obs["mask"])
+    # reference: normalise each channel explicitly, concatenate, lax.conv with HWIO kernels
+    img = jnp.concatenate([
+        obs["rgb"].astype(jnp.float32) / 255.0 - 0.5,
+        ((jnp.clip(obs["depth"], 0, 5) / 5 - 0.5) / 0.25)[..., None],
+        obs["mask"].astype(jnp.float32)[..., None]], axis=-1)
+    k0, c0 = cfg.encoder_patches[0], cfg.encoder_channels[0]
+    p0 = enc["conv0"]
+    kern = jnp.concatenate([p0["w_rgb"].reshape(k0, k0, 3, c0), p0["w_depth"].reshape(k0, k0, 1, c0),
+                            p0["w_mask"].reshape(k0, k0, 1, c0)], axis=2)
+    conv = lambda x, w, k: jax.lax.conv_general_dilated(  # noqa: E731
+        x, w, (k, k), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"),
+        precision=jax.lax.Precision.HIGHEST)
+    h = jax.nn.relu(conv(img, kern, k0) + p0["b"])
+    k1, c1 = cfg.encoder_patches[1], cfg.encoder_channels[1]
+    h = jax.nn.relu(conv(h, enc["conv1"]["w"].reshape(k1, k1, c0, c1), k1) + enc["conv1"]["b"])
+    h = jax.nn.relu(h.reshape(3, -1) @ enc["dense"]["w"] + enc["dense"]["b"])
+    np.testing.assert_allclose(ours, h, atol=1e-4, rtol=1e-4)
+
+
+def test_policy_step_shapes_and_jit(tiny_policy, jit_step):
+    b = 5
+    obs = _obs(TINY, (b,))
+    logits, value, h = jit_step(tiny_policy, TINY, obs, initial_hidden(TINY, b), jnp.zeros(b))
+    assert logits.shape == (b, 7) and value.shape == (b,) and h.shape == (b, 8)
+    assert logits.dtype == value.dtype == h.dtype == jnp.float32
+    assert np.all(np.isfinite(np.asarray(logits))) and np.all(np.isfinite(np.asarray(value)))
+    # small initial policy head: near-uniform logits
+    assert float(jnp.abs(logits).max()) < 0.5
+
+
+def test_policy_reset_zeroes_state_and_prev_action(tiny_policy, jit_step):
+    b = 4
+    obs = _obs(TINY, (b,), seed=1)
+    h_junk = jnp.asarray(RNG.normal(size=(b, 8)), jnp.float32)
+    reset = jnp.ones(b)
+    fresh_obs = dict(obs, prev_action=jnp.full((b,), -1, jnp.int32))
+    out_reset = jit_step(tiny_policy, TINY, obs, h_junk, reset)
+    out_fresh = jit_step(tiny_policy, TINY, fresh_obs, initial_hidden(TINY, b), jnp.zeros(b))
+    for a, c in zip(out_reset, out_fresh):
+        np.testing.assert_allclose(a, c, atol=1e-6)
+    # prev_action == num_actions is also "none"
+    none_obs = dict(obs, prev_action=jnp.full((b,), 7, jnp.int32))
+    out_none = jit_step(tiny_policy, TINY, none_obs, initial_hidden(TINY, b), jnp.zeros(b))
+    np.testing.assert_allclose(out_none[0], out_fresh[0], atol=1e-6)
+
+
+def test_policy_seq_equals_stepwise(tiny_policy, jit_step, jit_seq):
+    t_len, b = 5, 3
+    obs = _obs(TINY, (t_len, b), seed=2)
+    resets = np.zeros((t_len, b), np.float32)
+    resets[2, 0] = resets[0, 2] = 1.0
+    h0 = jnp.asarray(RNG.normal(size=(b, 8)), jnp.float32)
+    logits, values, h_last = jit_seq(tiny_policy, TINY, obs, h0, jnp.asarray(resets))
+    assert logits.shape == (t_len, b, 7) and values.shape == (t_len, b)
+    h = h0
+    for t in range(t_len):
+        o = jax.tree_util.tree_map(lambda x: x[t], obs)
+        lt, vt, h = jit_step(tiny_policy, TINY, o, h, jnp.asarray(resets[t]))
+        np.testing.assert_allclose(logits[t], lt, atol=1e-5)
+        np.testing.assert_allclose(values[t], vt, atol=1e-5)
+    np.testing.assert_allclose(h_last, h, atol=1e-5)
+
+
+def test_ppo_loss_through_policy_gradients_finite(tiny_policy):
+    t_len, b = 4, 3
+    obs = _obs(TINY, (t_len, b), seed=3)
+    r = np.random.default_rng(4)
+    batch = {
+        "obs": obs,
+        "resets": jnp.asarray(r.uniform(size=(t_len, b)) > 0.7, jnp.float32),
+        "hidden0": initial_hidden(TINY, b),
+        "actions": jnp.asarray(r.integers(0, 7, size=(t_len, b)), jnp.int32),
+        "old_log_probs": jnp.full((t_len, b), -np.log(7), jnp.float32),
+        "old_values": jnp.zeros((t_len, b)),
+        "advantages": jnp.asarray(r.normal(size=(t_len, b)), jnp.float32),
+        "returns": jnp.asarray(r.normal(size=(t_len, b)), jnp.float32),
+        "action_mask": jnp.ones((t_len, b, 7), bool).at[..., 6].set(False),
+    }
+    batch["actions"] = jnp.minimum(batch["actions"], 5)
+    loss_fn = make_ppo_loss(TINY)
+    (loss, aux), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(tiny_policy, batch)
+    assert np.isfinite(float(loss))
+    assert set(aux) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac"}
+    grads = jax.tree_util.tree_map(np.asarray, grads)
+    assert all(np.all(np.isfinite(g)) for g in jax.tree_util.tree_leaves(grads))
+    # every parameter of the net receives gradient (nothing disconnected)
+    for path, g in jax.tree_util.tree_flatten_with_path(grads)[0]:
+        assert np.abs(g).sum() > 0, jax.tree_util.keystr(path)
+
+    # one clipped Adam step keeps everything finite
+    @jax.jit
+    def opt_step(p, g):
+        g, _ = clip_by_global_norm(g, 0.5)
+        return adam_update(g, adam_init(p), p, 3e-4)[0]
+
+    p1 = opt_step(tiny_policy, grads)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(p1))
+
+
+def test_default_policy_builds():
+    cfg = dataclasses.replace(PolicyConfig(), num_actions=7, use_feedback_scalar=True)
+    params = jax.eval_shape(lambda k: init_policy(k, cfg), jax.random.PRNGKey(0))
+    assert params["gru"]["wi"].shape == (cfg.gru_input_size, 3 * cfg.gru_size)
+    assert params["encoder"]["dense"]["w"].shape == (4 * 4 * 32, 256)
