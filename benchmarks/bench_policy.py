@@ -123,6 +123,7 @@ def main():
             "small: cnn 8/16, gru 128, 2x128": dict(encoder_channels=(8, 16), backbone=(128, 128)),
             "paper-ish: gru 256, 2x256": dict(gru_size=256),
             "no encoder dense": dict(encoder_dense=0),
+            "3 conv 4/2/2 (16/32/64)": dict(encoder_patches=(4, 2, 2), encoder_channels=(16, 32, 64)),
         })
     rows = []
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} cpus")

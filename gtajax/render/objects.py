@@ -31,10 +31,11 @@ class RayTables:
         self.resolution = resolution
         u, v = camera.pixel_coords(resolution)
         fwd, up = camera.row_components(resolution)
-        self.u = jnp.asarray(u)  # [W]
-        self.fwd = jnp.asarray(fwd)  # [4, H]
-        self.up = jnp.asarray(up)  # [4, H]
-        self.pitch = jnp.asarray(np.radians(camera.PITCH_DEG).astype(np.float32))
+        # NumPy constants (safe to cache across traces; they fold into the compiled code)
+        self.u = u  # [W]
+        self.fwd = fwd  # [4, H]
+        self.up = up  # [4, H]
+        self.pitch = np.radians(camera.PITCH_DEG).astype(np.float32)
         self.tan = float(np.tan(np.radians(camera.FOV_DEG) / 2))
 
 
@@ -85,10 +86,10 @@ def compose(
     sg_r = jnp.asarray(camera.RIGHT_SIGN, jnp.float32)[yaw]
     ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
     sg_f = jnp.asarray(camera.FORWARD_SIGN, jnp.float32)[yaw]
-    u = tables.u
-    fw = tables.fwd[pitch]
-    up = tables.up[pitch]
-    th = tables.pitch[pitch]
+    u = jnp.asarray(tables.u)
+    fw = jnp.asarray(tables.fwd)[pitch]
+    up = jnp.asarray(tables.up)[pitch]
+    th = jnp.asarray(tables.pitch)[pitch]
     ct, st = jnp.cos(th), jnp.sin(th)
     num = lo.shape[0]
     owner = jnp.full((n, n), -1, jnp.int32)

@@ -266,7 +266,8 @@ class _Parser:
                 c.fail(f"'rgb' must be a list of three integers in 0..255, got {rgb!r}")
             try:
                 self.materials[name] = make_material(name, tuple(rgb), cls)
-            except ValueError as e:
+            except ValueError as e:  # its message already names the material
+                c.where = ""
                 c.fail(str(e))
         c.where = ""
 

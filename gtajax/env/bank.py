@@ -1,0 +1,73 @@
+"""A bank of kitchens stacked into fixed-shape device arrays, so mixed batches vmap.
+
+Poses of all kitchens are numbered globally (``pose = pose_offset[k] + cell·16 + yaw·4 +
+pitch``), cells likewise; slots are padded to ``S_max`` with a mask.  The bank is an argument of
+the jitted step (a pytree), never a closure constant: hundreds of MB of cache must not be baked
+into the compiled program.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax.scene import Scene, build_scene
+from gtajax.world.objects import NUM_CATEGORIES
+from gtajax.world.spec import KitchenError
+
+
+class Bank(NamedTuple):
+    cache_rgbc: jax.Array  # uint32 [T_poses, P]
+    cache_depth: jax.Array  # float32 [T_poses, P]
+    cams: jax.Array  # float32 [T_cells, 3]
+    moves: jax.Array  # int32 [T_cells, 4] global cell reached by MoveAhead per yaw
+    cell_kitchen: jax.Array  # int32 [T_cells]
+    start_cell: jax.Array  # int32 [K] global
+    start_yaw: jax.Array  # int32 [K]
+    slots: jax.Array  # float32 [K, S_max, 3]
+    slot_mask: jax.Array  # bool [K, S_max]
+    num_slots: jax.Array  # int32 [K]
+    visible: jax.Array  # bool [T_poses, S_max]
+    shortest: jax.Array  # float32 [K, S_max] metres (SPL's l_i per target slot)
+
+
+def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
+    scenes = [k if isinstance(k, Scene) else build_scene(k, resolution) for k in kitchens]
+    for s in scenes:
+        if len(s.slots) < NUM_CATEGORIES:
+            raise KitchenError(f"kitchen {s.name} has {len(s.slots)} slots; at least {NUM_CATEGORIES} are needed")
+        if s.resolution != resolution:
+            raise ValueError(f"scene {s.name} was built at {s.resolution} px, bank wants {resolution}")
+    s_max = max(len(s.slots) for s in scenes)
+    cell_off = np.cumsum([0] + [len(s.cams) for s in scenes])
+    k = len(scenes)
+    slots = np.zeros((k, s_max, 3), np.float32)
+    mask = np.zeros((k, s_max), bool)
+    shortest = np.zeros((k, s_max), np.float32)
+    vis = []
+    for i, s in enumerate(scenes):
+        n = len(s.slots)
+        slots[i, :n] = s.slots
+        mask[i, :n] = True
+        shortest[i, :n] = s.shortest
+        v = np.zeros((s.num_poses, s_max), bool)
+        v[:, :n] = s.visible
+        vis.append(v)
+    bank = Bank(
+        cache_rgbc=jnp.concatenate([s.cache_rgbc for s in scenes]),
+        cache_depth=jnp.concatenate([s.cache_depth for s in scenes]),
+        cams=jnp.asarray(np.concatenate([s.cams for s in scenes])),
+        moves=jnp.asarray(np.concatenate([s.kitchen.moves + cell_off[i] for i, s in enumerate(scenes)]).astype(np.int32)),
+        cell_kitchen=jnp.asarray(np.concatenate([np.full(len(s.cams), i, np.int32) for i, s in enumerate(scenes)])),
+        start_cell=jnp.asarray(np.array([cell_off[i] + s.kitchen.start_cell for i, s in enumerate(scenes)], np.int32)),
+        start_yaw=jnp.asarray(np.array([s.kitchen.start_yaw for s in scenes], np.int32)),
+        slots=jnp.asarray(slots),
+        slot_mask=jnp.asarray(mask),
+        num_slots=jnp.asarray(mask.sum(1).astype(np.int32)),
+        visible=jnp.asarray(np.concatenate(vis)),
+        shortest=jnp.asarray(shortest),
+    )
+    return bank, scenes

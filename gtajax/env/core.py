@@ -1,0 +1,374 @@
+"""The ObjectNav-with-Ask environment as pure functions over a state pytree (DESIGN.md §1, §3, §4).
+
+gymnax/Brax style::
+
+    env = ObjectNavEnv(EnvConfig(split="both_seen", feedback="segmentation", teacher=1.0))
+    params = env.default_params()                      # the kitchen bank (device arrays)
+    obs, state = env.reset(key, params)
+    obs, state, reward, done, info = env.step(key, state, action, params)
+
+Both are jittable and vmappable (``env.reset_batch`` / ``env.step_batch`` are the vmapped,
+jitted versions).  ``step`` auto-resets inside ``jit``: when an episode ends, the returned state
+and observation are those of a *fresh* episode (new kitchen of the split, placement, target and
+teacher flag), while ``reward``, ``done`` and ``info`` describe the step that ended the old one
+(``info["episode"]`` holds its metrics).  The reset is optimistic (Craftax-style): the fresh
+episode's state is drawn every step (a few integers) and selected where ``done``; the frame is
+rendered once, after the selection, so a reset costs no extra render.
+
+Actions (DESIGN.md §1): 0 MoveAhead, 1 RotateLeft, 2 RotateRight, 3 LookUp, 4 LookDown, 5 Stop,
+6 Ask (only when the feedback mode is not ``none``).  An action outside ``[0, num_actions)``
+inside ``jit`` is a no-op that still costs a step (``info["invalid_action"]`` flags it); the
+gymnasium adapter rejects it with an error instead.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax import uncertainty as unc
+from gtajax.env import feedback as fb
+from gtajax.env import language
+from gtajax.env.bank import Bank, build_bank
+from gtajax.env.splits import check_split, split_categories, split_kitchens
+from gtajax.render import camera
+from gtajax.render.frame import compose_objects, ray_tables
+from gtajax.render.visibility import SUCCESS_DISTANCE
+from gtajax.world import objects
+from gtajax.world.placement import Placement, object_centres, sample_placement
+from gtajax.world.spec import CELL
+
+MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, LOOK_UP, LOOK_DOWN, STOP, ASK = range(7)
+ACTION_NAMES = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown", "Stop", "Ask")
+NUM_NAV_ACTIONS = 6
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Static configuration of the environment (hashable; changing it recompiles)."""
+
+    split: str = "both_seen"  # both_seen | unseen_scenes | unseen_objects | both_unseen
+    feedback: str = "segmentation"  # none | segmentation | binary | noisy | language
+    teacher: float = 1.0  # η: probability that the teacher is present for a whole episode
+    resolution: int = 32  # image side, pixels
+    scenes: str = "builtin"  # builtin | thor:<folder>
+    max_steps: int = 500  # episode length limit (truncation)
+    success_reward: float = 10.0
+    step_penalty: float = 0.01
+    alpha: float = 1.0  # ψ's α (metres)
+    beta: float = 2.0  # ψ's β (metres)
+    gamma: float = 2.0  # Δλ threshold for "statistically insignificant" Asks
+    vapid_fraction: float = 0.1  # λ_before < this · λ₀ makes an Ask vapid
+    kitchens: tuple = field(default=())  # override the split's kitchen list (names or paths)
+    categories: tuple = field(default=())  # override the split's target categories (names)
+
+    def __post_init__(self):
+        object.__setattr__(self, "split", check_split(self.split))
+        fb.check_mode(self.feedback)
+        if isinstance(self.teacher, bool) or not isinstance(self.teacher, (int, float)) or not 0.0 <= self.teacher <= 1.0:
+            raise ValueError(f"teacher (η) must be a probability in [0, 1], got {self.teacher!r}")
+        camera.check_resolution(self.resolution)
+        if not isinstance(self.max_steps, int) or self.max_steps <= 0:
+            raise ValueError(f"max_steps must be a positive integer, got {self.max_steps!r}")
+        for c in self.categories:
+            objects.category_id(c)
+
+    @property
+    def num_actions(self) -> int:
+        return NUM_NAV_ACTIONS if self.feedback == "none" else NUM_NAV_ACTIONS + 1
+
+
+class EnvParams(NamedTuple):
+    bank: Bank
+    kitchens: jax.Array  # int32 [n]: bank indices the split draws from
+    categories: jax.Array  # int32 [m]: target categories the split draws from
+    teacher: jax.Array  # float32 []: η
+    embeddings: jax.Array  # float32 [N_sentences, 384] language table
+
+
+class EpisodeStats(NamedTuple):
+    """Per-episode accumulators (paper §IV-A); emitted in ``info["episode"]`` at the end."""
+
+    distance: jax.Array  # metres moved (SPL's p_i)
+    asks: jax.Array
+    consecutive: jax.Array
+    vapid: jax.Array
+    insignificant: jax.Array
+    nav_actions: jax.Array
+    nav_dlambda: jax.Array  # Σ Δλ (decrease) over navigation actions
+    ask_dlambda: jax.Array  # Σ Δλ over Ask actions
+
+
+class EnvState(NamedTuple):
+    kitchen: jax.Array  # int32 bank index
+    cell: jax.Array  # int32 global cell
+    yaw: jax.Array  # int32 0..3
+    pitch: jax.Array  # int32 0..3
+    placement: Placement
+    target: jax.Array  # int32 category
+    teacher: jax.Array  # bool
+    t: jax.Array  # int32 steps taken in this episode
+    prev_action: jax.Array  # int32, num_actions at the episode start ("none")
+    phi: jax.Array  # float32 [S_max] the uncertainty map Φ
+    lambda0: jax.Array  # float32 λ₀ = |P_s| − 1
+    target_visible: jax.Array  # bool: the current frame shows the target
+    stats: EpisodeStats
+
+
+def _zeros_stats() -> EpisodeStats:
+    z = jnp.float32(0.0)
+    i = jnp.int32(0)
+    return EpisodeStats(z, i, i, i, i, i, z, z)
+
+
+class ObjectNavEnv:
+    """Object-goal navigation with an Ask action; see the module docstring."""
+
+    def __init__(self, config: EnvConfig | None = None, **kwargs):
+        self.config = config if config is not None else EnvConfig(**kwargs)
+        self._params = None
+        self._scenes = None
+
+    # ---------------------------------------------------------------- parameters
+    @property
+    def num_actions(self) -> int:
+        return self.config.num_actions
+
+    @property
+    def resolution(self) -> int:
+        return self.config.resolution
+
+    def default_params(self) -> EnvParams:
+        """Build (once) the bank of the split's kitchens and the split's arrays."""
+        if self._params is None:
+            cfg = self.config
+            refs = list(cfg.kitchens) or split_kitchens(cfg.split, cfg.scenes)
+            bank, scenes = build_bank(refs, cfg.resolution)
+            cats = [objects.category_id(c) for c in cfg.categories] or split_categories(cfg.split)
+            table = language.load_language_table()
+            self._scenes = scenes
+            self._params = EnvParams(
+                bank=bank,
+                kitchens=jnp.arange(len(scenes), dtype=jnp.int32),
+                categories=jnp.asarray(np.array(cats, np.int32)),
+                teacher=jnp.float32(cfg.teacher),
+                embeddings=jnp.asarray(table.embeddings),
+            )
+        return self._params
+
+    @property
+    def scenes(self):
+        self.default_params()
+        return self._scenes
+
+    # ---------------------------------------------------------------- episodes
+    def _fresh(self, key, params: EnvParams) -> EnvState:
+        """A new episode's state (no render)."""
+        b = params.bank
+        kk, kc, kt, kp = jax.random.split(key, 4)
+        kitchen = params.kitchens[jax.random.randint(kk, (), 0, params.kitchens.shape[0])]
+        target = params.categories[jax.random.randint(kc, (), 0, params.categories.shape[0])]
+        teacher = jax.random.uniform(kt) < params.teacher
+        mask = b.slot_mask[kitchen]
+        placement = sample_placement(kp, mask)
+        phi = unc.initial_map(mask)
+        return EnvState(
+            kitchen=kitchen,
+            cell=b.start_cell[kitchen],
+            yaw=b.start_yaw[kitchen],
+            pitch=jnp.int32(camera.START_PITCH),
+            placement=placement,
+            target=target,
+            teacher=teacher,
+            t=jnp.int32(0),
+            prev_action=jnp.int32(self.num_actions),
+            phi=phi,
+            lambda0=b.num_slots[kitchen].astype(jnp.float32) - 1.0,
+            target_visible=jnp.bool_(False),
+            stats=_zeros_stats(),
+        )
+
+    def _frame(self, state: EnvState, params: EnvParams):
+        """Render the state's view: packed colour+class [H, W], depth [H, W], target mask [H, W]."""
+        b = params.bank
+        n = self.resolution
+        pose = (state.cell * camera.NUM_YAWS + state.yaw) * camera.NUM_PITCHES + state.pitch
+        rgbc = b.cache_rgbc[pose].reshape(n, n)
+        depth = b.cache_depth[pose].reshape(n, n)
+        rgbc, depth, _, owner = compose_objects(
+            ray_tables(n), rgbc, depth, b.cams[state.cell], state.yaw, state.pitch, b.slots[state.kitchen], state.placement
+        )
+        return rgbc, depth, owner == state.target
+
+    def _observe(self, key, state: EnvState, params: EnvParams, rgbc, depth, target_mask, asked_ok):
+        """Observation dict for the policy (see ``observation_keys``)."""
+        cfg = self.config
+        obs = {
+            "rgb": jnp.stack([(rgbc >> s) & 255 for s in (0, 8, 16)], axis=-1).astype(jnp.uint8),
+            "depth": depth,
+            "target": state.target,
+            "target_embedding": params.embeddings[language.target_sentence_index(state.target)],
+            "teacher_present": state.teacher.astype(jnp.float32),
+            "prev_action": state.prev_action,
+        }
+        in_view = jnp.any(target_mask)
+        if cfg.feedback in fb.MASK_MODES:
+            m = target_mask
+            if cfg.feedback == "noisy":
+                m = fb.perturb_mask(key, m)
+            obs["mask"] = (m & asked_ok).astype(jnp.float32)
+        elif cfg.feedback == "binary":
+            obs["feedback"] = jnp.where(asked_ok, in_view.astype(jnp.float32), -1.0)
+        elif cfg.feedback == "language":
+            cam = params.bank.cams[state.cell]
+            centre = object_centres(params.bank.slots[state.kitchen], state.placement)[state.target]
+            close = jnp.linalg.norm(centre - cam) <= SUCCESS_DISTANCE
+            idx = language.feedback_sentence_index(
+                asked_ok, True, in_view, state.target, state.placement.colour[state.target], close,
+                language.position_cell(target_mask),
+            )
+            obs["feedback_index"] = idx
+            obs["feedback_embedding"] = params.embeddings[idx]
+        return obs
+
+    def reset(self, key, params: EnvParams):
+        k1, k2 = jax.random.split(key)
+        state = self._fresh(k1, params)
+        rgbc, depth, tmask = self._frame(state, params)
+        state = state._replace(target_visible=jnp.any(tmask))
+        return self._observe(k2, state, params, rgbc, depth, tmask, jnp.bool_(False)), state
+
+    def step(self, key, state: EnvState, action, params: EnvParams):
+        cfg = self.config
+        b = params.bank
+        k_reset, k_obs = jax.random.split(key)
+        action = jnp.asarray(action, jnp.int32)
+        invalid = (action < 0) | (action >= self.num_actions)
+        a = jnp.where(invalid, -1, action)
+
+        # --- dynamics (DESIGN.md §1)
+        new_cell = jnp.where(a == MOVE_AHEAD, b.moves[state.cell, state.yaw], state.cell)
+        moved = new_cell != state.cell
+        yaw = jnp.where(a == ROTATE_LEFT, (state.yaw + 3) % 4, jnp.where(a == ROTATE_RIGHT, (state.yaw + 1) % 4, state.yaw))
+        pitch = jnp.clip(state.pitch - (a == LOOK_UP) + (a == LOOK_DOWN), 0, camera.NUM_PITCHES - 1)
+
+        # --- success: Stop while the target is visible within 1.0 m (camera to target centre)
+        centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
+        near = jnp.linalg.norm(centre - b.cams[state.cell]) <= SUCCESS_DISTANCE
+        stop = a == STOP
+        success = stop & state.target_visible & near
+        asked = a == ASK
+        asked_ok = asked & state.teacher
+
+        # --- uncertainty map (DESIGN.md §4) from the view the action lands on.  T is that view's
+        # in(view, p̂) — the same slot visibility as v_p — so the map needs no render.
+        pose = (new_cell * camera.NUM_YAWS + yaw) * camera.NUM_PITCHES + pitch
+        vis = b.visible[pose]
+        slot_pos = b.slots[state.kitchen]
+        mask = b.slot_mask[state.kitchen]
+        psi = unc.decay(jnp.linalg.norm(slot_pos - b.cams[new_cell], axis=-1), cfg.alpha, cfg.beta)
+        nav = (a >= MOVE_AHEAD) & (a < STOP)
+        kind = jnp.where(nav, unc.NAV, jnp.where(asked_ok, unc.ASK, unc.NONE))
+        lam_before = unc.uncertainty(state.phi, mask)
+        target_slot = state.placement.slot[state.target]
+        phi = unc.update(state.phi, kind, vis, psi, target_slot, vis[target_slot], mask)
+        lam_after = unc.uncertainty(phi, mask)
+        dlam = lam_before - lam_after
+
+        st = state.stats
+        consecutive = asked & (state.prev_action == ASK)
+        vapid = asked & (lam_before < cfg.vapid_fraction * state.lambda0)
+        insignificant = asked & (dlam < cfg.gamma)
+        is_nav_action = (a >= 0) & (a <= STOP)
+        stats = EpisodeStats(
+            distance=st.distance + moved * CELL,
+            asks=st.asks + asked,
+            consecutive=st.consecutive + consecutive,
+            vapid=st.vapid + vapid,
+            insignificant=st.insignificant + insignificant,
+            nav_actions=st.nav_actions + is_nav_action,
+            nav_dlambda=st.nav_dlambda + jnp.where(is_nav_action, dlam, 0.0),
+            ask_dlambda=st.ask_dlambda + jnp.where(asked, dlam, 0.0),
+        )
+        t = state.t + 1
+        terminated = stop
+        truncated = (t >= cfg.max_steps) & ~terminated
+        done = terminated | truncated
+        reward = jnp.where(success, cfg.success_reward, 0.0) - cfg.step_penalty
+
+        shortest = b.shortest[state.kitchen, state.placement.slot[state.target]]
+        spl = jnp.where(success, jnp.where(jnp.maximum(stats.distance, shortest) > 0,
+                                           shortest / jnp.maximum(jnp.maximum(stats.distance, shortest), 1e-9), 1.0), 0.0)
+        episode = {
+            "success": success,
+            "spl": spl,
+            "length": t,
+            "shortest_path": shortest,
+            "distance": stats.distance,
+            "asks": stats.asks,
+            "consecutive_asks": stats.consecutive,
+            "vapid_asks": stats.vapid,
+            "insignificant_asks": stats.insignificant,
+            "nav_actions": stats.nav_actions,
+            "nav_dlambda": stats.nav_dlambda,
+            "ask_dlambda": stats.ask_dlambda,
+            "lambda0": state.lambda0,
+            "lambda_final": lam_after,
+            "teacher": state.teacher,
+            "kitchen": state.kitchen,
+            "target": state.target,
+        }
+        info = {
+            "success": success,
+            "terminated": terminated,
+            "truncated": truncated,
+            "invalid_action": invalid,
+            "moved": moved,
+            "distance": stats.distance,
+            "cell": new_cell,
+            "yaw": yaw,
+            "pitch": pitch,
+            "target_near": near,
+            "target_slot_in_view": vis[target_slot],
+            "lambda_before": lam_before,
+            "lambda_after": lam_after,
+            "dlambda": dlam,
+            "action_kind": kind,
+            "asked": asked,
+            "ask_consecutive": consecutive,
+            "ask_vapid": vapid,
+            "ask_insignificant": insignificant,
+            "uncertainty": lam_after,
+            "uncertainty_initial": state.lambda0,
+            "episode": episode,
+        }
+        cont = EnvState(
+            kitchen=state.kitchen, cell=new_cell, yaw=yaw, pitch=pitch, placement=state.placement,
+            target=state.target, teacher=state.teacher, t=t, prev_action=jnp.where(invalid, state.prev_action, a),
+            phi=phi, lambda0=state.lambda0, target_visible=state.target_visible, stats=stats,
+        )
+        # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
+        fresh = self._fresh(k_reset, params)
+        new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
+        rgbc, depth, tmask = self._frame(new_state, params)
+        target_visible = jnp.any(tmask)
+        new_state = new_state._replace(target_visible=target_visible)
+        obs = self._observe(k_obs, new_state, params, rgbc, depth, tmask, asked_ok & ~done)
+        # the frame (and these two) belong to the new state: the fresh episode's start where done
+        info["target_visible"] = target_visible
+        info["classes"] = (rgbc >> 24).astype(jnp.uint8)
+        return obs, new_state, reward, done, info
+
+    # ---------------------------------------------------------------- batched
+    @functools.cached_property
+    def reset_batch(self):
+        return jax.jit(jax.vmap(self.reset, in_axes=(0, None)))
+
+    @functools.cached_property
+    def step_batch(self):
+        return jax.jit(jax.vmap(self.step, in_axes=(0, 0, 0, None)))

@@ -1,0 +1,93 @@
+"""One frame from a pose and a placement: the cached path and the direct path (DESIGN.md §2).
+
+Both paths produce the same packed pixels (colour + class in one ``uint32``) and planar depth;
+they differ only in where the static scene comes from: the per-pose cache (a gather) or a fresh
+voxel raycast.  ``render`` is the user-facing NumPy-out wrapper::
+
+    from gtajax.scene import build_scene
+    from gtajax.render.frame import render
+    scene = build_scene("kitchen_01", resolution=64)
+    frame = render(scene, cell=scene.kitchen.start_cell, yaw=0, pitch=1)
+    PIL.Image.fromarray(frame.rgb).save("kitchen_01.png")
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtajax.render import camera
+from gtajax.render.objects import RayTables, compose
+from gtajax.render.shading import unpack_class, unpack_rgb
+from gtajax.render.static import pose_rays, render_rays
+from gtajax.world import objects
+from gtajax.world.placement import Placement, object_boxes, object_colours
+from gtajax.world.spec import KitchenError
+
+
+class Frame(NamedTuple):
+    rgb: np.ndarray  # uint8 [H, W, 3]
+    depth: np.ndarray  # float32 [H, W] planar depth, metres
+    classes: np.ndarray  # int32 [H, W] semantic class per pixel (objects: OBJECT_CLASS_IDS)
+
+
+@functools.lru_cache(maxsize=16)
+def ray_tables(resolution: int) -> RayTables:
+    return RayTables(resolution)
+
+
+def compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement: Placement, shown=None):
+    """Objects of a placement on top of a static frame (packed [H, W] + depth [H, W])."""
+    lo, hi = object_boxes(slots, placement)
+    rgb = object_colours(placement)
+    cls = jnp.asarray(objects.OBJECT_CLASS_IDS)
+    return compose(tables, rgbc, depth, cam, yaw, pitch, lo, hi, rgb, cls, visible=shown)
+
+
+def static_direct(static, cam, yaw, pitch, resolution: int):
+    """Static packed frame and depth [H, W] by raycasting the voxels now."""
+    dirs = pose_rays(resolution)[yaw * camera.NUM_PITCHES + pitch]
+    depth, rgbc = render_rays(static, cam, dirs)
+    return rgbc.reshape(resolution, resolution), depth.reshape(resolution, resolution)
+
+
+def static_cached(cache_rgbc, cache_depth, pose, resolution: int):
+    """Static packed frame and depth [H, W] gathered from the per-pose cache."""
+    return cache_rgbc[pose].reshape(resolution, resolution), cache_depth[pose].reshape(resolution, resolution)
+
+
+@functools.partial(jax.jit, static_argnames=("resolution", "cached"))
+def _render(static, cache_rgbc, cache_depth, slots, cam, pose, yaw, pitch, placement, shown, resolution, cached):
+    if cached:
+        rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+    else:
+        rgbc, depth = static_direct(static, cam, yaw, pitch, resolution)
+    if placement is not None:
+        rgbc, depth, _, _ = compose_objects(ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, placement, shown)
+    return rgbc, depth
+
+
+def render(scene, cell: int | tuple[int, int], yaw: int, pitch: int, placement: Placement | None = None,
+           cached: bool = True, shown=None) -> Frame:
+    """Render one frame (NumPy out).  ``cell`` is a navigable-cell index or an ``(i, j)`` pair."""
+    if isinstance(cell, tuple):
+        cell = scene.cell_index(*cell)
+    if not (0 <= int(cell) < len(scene.cams)):
+        raise KitchenError(f"cell index {cell} out of range 0..{len(scene.cams) - 1} in {scene.name}")
+    for name, v, n in (("yaw", yaw, camera.NUM_YAWS), ("pitch", pitch, camera.NUM_PITCHES)):
+        if not (0 <= int(v) < n):
+            raise KitchenError(f"{name} index {v} out of range 0..{n - 1}")
+    if cached and scene.cache_rgbc is None:
+        raise ValueError("scene was built without a cache; use cached=False")
+    pose = scene.pose_index(int(cell), int(yaw), int(pitch))
+    rgbc, depth = _render(
+        scene.static, scene.cache_rgbc if cached else None, scene.cache_depth if cached else None,
+        jnp.asarray(scene.slots), jnp.asarray(scene.cams[int(cell)]), jnp.int32(pose), jnp.int32(yaw),
+        jnp.int32(pitch), placement, None if shown is None else jnp.asarray(shown), scene.resolution, cached,
+    )
+    rgbc = np.asarray(rgbc)
+    return Frame(unpack_rgb(rgbc), np.asarray(depth), unpack_class(rgbc))
