@@ -7,7 +7,9 @@ fwd+bwd   : ``value_and_grad`` of the PPO loss over a minibatch of B samples lai
     python benchmarks/bench_policy.py                      # default config, 32 and 64 px
     python benchmarks/bench_policy.py --variants           # also the sizes compared in the notes
 
-Prints a table and writes benchmarks/results/policy.json. Medians over repeats after compile.
+Prints a table and writes benchmarks/results/policy.json: medians and bests over repeats
+after compile (the best is the steadier figure when other jobs share the 2 cores).
+Try ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (PERFORMANCE_NOTES.md) for large batches.
 """
 from __future__ import annotations
 
@@ -57,12 +59,12 @@ def timeit(fn, args, repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.median(times)), float(np.min(times))
 
 
 def bench(cfg: PolicyConfig, batch: int, repeats: int):
     key = jax.random.PRNGKey(0)
-    params = init_policy(key, cfg)
+    params = jax.jit(init_policy, static_argnums=1)(key, cfg)
 
     fwd = jax.jit(lambda p, o, h, r: apply_policy(p, cfg, o, h, r))
     obs = fake_obs(key, cfg, (batch,))
@@ -71,7 +73,7 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
     t0 = time.perf_counter()
     jax.block_until_ready(fwd(params, obs, h, reset))
     fwd_compile = time.perf_counter() - t0
-    t_fwd = timeit(fwd, (params, obs, h, reset), repeats)
+    t_fwd, t_fwd_min = timeit(fwd, (params, obs, h, reset), repeats)
 
     loss_fn = make_ppo_loss(cfg, PPOLossConfig())
     nb = batch // SEQ_LEN
@@ -99,10 +101,12 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
     t0 = time.perf_counter()
     jax.block_until_ready(step(params, opt, mb))
     bwd_compile = time.perf_counter() - t0
-    t_bwd = timeit(step, (params, opt, mb), repeats)
+    t_bwd, t_bwd_min = timeit(step, (params, opt, mb), repeats)
     return {
         "image_size": cfg.image_size, "batch": batch, "num_params": num_params(params),
         "forward_samples_per_s": batch / t_fwd, "fwd_bwd_samples_per_s": batch / t_bwd,
+        "forward_samples_per_s_best": batch / t_fwd_min,
+        "fwd_bwd_samples_per_s_best": batch / t_bwd_min,
         "forward_ms": 1e3 * t_fwd, "fwd_bwd_ms": 1e3 * t_bwd,
         "compile_forward_s": fwd_compile, "compile_fwd_bwd_s": bwd_compile,
     }
@@ -127,7 +131,8 @@ def main():
         })
     rows = []
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} cpus")
-    hdr = f"{'variant':34s} {'px':>3s} {'batch':>6s} {'params':>8s} {'fwd/s':>9s} {'fwd+bwd/s':>10s} {'compile s':>10s}"
+    hdr = (f"{'variant':34s} {'px':>3s} {'batch':>6s} {'params':>8s} {'fwd/s med':>10s} "
+           f"{'(best)':>8s} {'fwd+bwd/s med':>14s} {'(best)':>8s} {'compile s':>10s}")
     print(hdr)
     print("-" * len(hdr))
     for name, over in variants.items():
@@ -140,7 +145,8 @@ def main():
                                for k, v in dataclasses.asdict(cfg).items()}
                 rows.append(r)
                 print(f"{name:34s} {size:3d} {batch:6d} {r['num_params']:8d} "
-                      f"{r['forward_samples_per_s']:9.0f} {r['fwd_bwd_samples_per_s']:10.0f} "
+                      f"{r['forward_samples_per_s']:10.0f} {r['forward_samples_per_s_best']:8.0f} "
+                      f"{r['fwd_bwd_samples_per_s']:14.0f} {r['fwd_bwd_samples_per_s_best']:8.0f} "
                       f"{r['compile_forward_s']:4.1f}/{r['compile_fwd_bwd_s']:4.1f}", flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:

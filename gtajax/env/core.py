@@ -36,7 +36,7 @@ from gtajax.env import feedback as fb
 from gtajax.env import language
 from gtajax.env.bank import Bank, build_bank
 from gtajax.env.splits import check_split, split_categories, split_kitchens
-from gtajax.render import camera
+from gtajax.render import camera, packed
 from gtajax.render.frame import compose_objects, ray_tables
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.world import objects
@@ -66,6 +66,7 @@ class EnvConfig:
     vapid_fraction: float = 0.1  # λ_before < this · λ₀ makes an Ask vapid
     kitchens: tuple = field(default=())  # override the split's kitchen list (names or paths)
     categories: tuple = field(default=())  # override the split's target categories (names)
+    info_classes: bool = False  # add the semantic classes image to info (a second render pass)
 
     def __post_init__(self):
         object.__setattr__(self, "split", check_split(self.split))
@@ -175,7 +176,7 @@ class ObjectNavEnv:
         target = params.categories[jax.random.randint(kc, (), 0, params.categories.shape[0])]
         teacher = jax.random.uniform(kt) < params.teacher
         mask = b.slot_mask[kitchen]
-        placement = sample_placement(kp, mask)
+        placement = sample_placement(kp, b.num_slots[kitchen])
         phi = unc.initial_map(mask)
         return EnvState(
             kitchen=kitchen,
@@ -193,8 +194,11 @@ class ObjectNavEnv:
             stats=_zeros_stats(),
         )
 
-    def _frame(self, state: EnvState, params: EnvParams):
-        """Render the state's view: packed colour+class [H, W], depth [H, W], target mask [H, W]."""
+    def _frame(self, state: EnvState, params: EnvParams, with_classes: bool = False):
+        """Render the state's view as packed pixels (``gtajax.render.packed``), fenced into a buffer.
+
+        With ``with_classes`` also return the semantic classes [H, W] (uint8), from a second pass.
+        """
         b = params.bank
         n = self.resolution
         pose = (state.cell * camera.NUM_YAWS + state.yaw) * camera.NUM_PITCHES + state.pitch
@@ -203,16 +207,20 @@ class ObjectNavEnv:
         rgbc, depth, _, owner = compose_objects(
             ray_tables(n), rgbc, depth, b.cams[state.cell], state.yaw, state.pitch, b.slots[state.kitchen], state.placement
         )
-        return rgbc, depth, owner == state.target
+        px = packed.materialize(packed.pack_frame(rgbc, depth, owner == state.target))
+        if not with_classes:
+            return px, None
+        return px, packed.materialize((rgbc >> 24).astype(jnp.uint8))
 
-    def _observe(self, key, state: EnvState, params: EnvParams, rgbc, depth, target_mask, asked_ok):
-        """Observation dict for the policy (see ``observation_keys``)."""
+    def _observe(self, key, state: EnvState, params: EnvParams, px, asked_ok):
+        """Observation dict for the policy: ``pixels`` (packed) plus its decoded channels."""
         cfg = self.config
+        target_mask = packed.unpack_mask(px)
         obs = {
-            "rgb": jnp.stack([(rgbc >> s) & 255 for s in (0, 8, 16)], axis=-1).astype(jnp.uint8),
-            "depth": depth,
+            "pixels": px,
+            "rgb": packed.unpack_rgb(px),
+            "depth": packed.unpack_depth(px),
             "target": state.target,
-            "target_embedding": params.embeddings[language.target_sentence_index(state.target)],
             "teacher_present": state.teacher.astype(jnp.float32),
             "prev_action": state.prev_action,
         }
@@ -233,15 +241,24 @@ class ObjectNavEnv:
                 language.position_cell(target_mask),
             )
             obs["feedback_index"] = idx
-            obs["feedback_embedding"] = params.embeddings[idx]
+        return obs
+
+    def with_embeddings(self, obs, params: EnvParams):
+        """Add the sentence embeddings (``target_embedding``, and ``feedback_embedding`` in language
+        mode) looked up from the shipped table; the hot path keeps indices only (1.5 KB per env
+        and step saved), the policy looks them up itself."""
+        obs = dict(obs)
+        obs["target_embedding"] = params.embeddings[language.target_sentence_index(obs["target"])]
+        if "feedback_index" in obs:
+            obs["feedback_embedding"] = params.embeddings[obs["feedback_index"]]
         return obs
 
     def reset(self, key, params: EnvParams):
         k1, k2 = jax.random.split(key)
         state = self._fresh(k1, params)
-        rgbc, depth, tmask = self._frame(state, params)
-        state = state._replace(target_visible=jnp.any(tmask))
-        return self._observe(k2, state, params, rgbc, depth, tmask, jnp.bool_(False)), state
+        px, _ = self._frame(state, params)
+        state = state._replace(target_visible=jnp.any(packed.unpack_mask(px)))
+        return self._observe(k2, state, params, px, jnp.bool_(False)), state
 
     def step(self, key, state: EnvState, action, params: EnvParams):
         cfg = self.config
@@ -355,13 +372,14 @@ class ObjectNavEnv:
         # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
         fresh = self._fresh(k_reset, params)
         new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
-        rgbc, depth, tmask = self._frame(new_state, params)
-        target_visible = jnp.any(tmask)
+        px, classes = self._frame(new_state, params, with_classes=cfg.info_classes)
+        target_visible = jnp.any(packed.unpack_mask(px))
         new_state = new_state._replace(target_visible=target_visible)
-        obs = self._observe(k_obs, new_state, params, rgbc, depth, tmask, asked_ok & ~done)
+        obs = self._observe(k_obs, new_state, params, px, asked_ok & ~done)
         # the frame (and these two) belong to the new state: the fresh episode's start where done
         info["target_visible"] = target_visible
-        info["classes"] = (rgbc >> 24).astype(jnp.uint8)
+        if classes is not None:
+            info["classes"] = classes
         return obs, new_state, reward, done, info
 
     # ---------------------------------------------------------------- batched

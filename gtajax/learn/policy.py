@@ -180,7 +180,9 @@ def encode_image(enc, cfg: PolicyConfig, rgb, depth, mask=None):
     h = x_rgb @ w_rgb
     h = h + space_to_depth(normalise_depth(depth)[..., None], k0) @ p0["w_depth"]
     if cfg.use_mask:
-        h = h + space_to_depth(mask.astype(F32)[..., None], k0) @ p0["w_mask"]
+        if mask is None:
+            raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask'")
+        h = h + space_to_depth(jnp.asarray(mask, F32)[..., None], k0) @ p0["w_mask"]
     h = relu(h + bias)
     for i, k in enumerate(cfg.encoder_patches[1:], start=1):
         p = enc[f"conv{i}"]

@@ -15,6 +15,8 @@ target a pixel wide still changes the image even where no pixel centre hits it.
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -93,6 +95,9 @@ def compose(
     ct, st = jnp.cos(th), jnp.sin(th)
     num = lo.shape[0]
     owner = jnp.full((n, n), -1, jnp.int32)
+    # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
+    aa_w = jnp.zeros((n, n), jnp.float32)
+    aa_px = rgbc
     for o in range(num):
         rel_lo = lo[o] - cam
         rel_hi = hi[o] - cam
@@ -125,45 +130,54 @@ def compose(
             hit = hit & visible[o]
         px = jnp.where(cn[None, :] > rn[:, None], col_px[None, :], row_px[:, None])
         if antialias:
-            rgbc = _blend_small(tables, rgbc, depth, hit, px, rel_lo, rel_hi, ax_r, sg_r, ax_f, sg_f, ct, st, visible, o)
+            cov_r, cov_c, z_min = _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
+            if visible is not None:
+                cov_r = jnp.where(visible[o], cov_r, 0.0)
+            w = jnp.where(z_min < depth, cov_r[:, None] * cov_c[None, :], 0.0)
+            better = w > aa_w
+            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
+            aa_px = jnp.where(better, px, aa_px)
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
         owner = jnp.where(hit, o, owner)
+    if antialias:
+        rgbc = _blend(rgbc, aa_px, aa_w)
     hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
     return rgbc, depth, hit_any, owner
 
 
-def _blend_small(tables, rgbc, depth, hit, px, rel_lo, rel_hi, ax_r, sg_r, ax_f, sg_f, ct, st, visible, o):
-    """Blend a small object's pixel coverage into the colour where no pixel centre hits it."""
+def _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
+    """Separable pixel coverage (rows [H], columns [W]) of a box narrower than AA_MAX_PIXELS.
+
+    The box's 8 corners (camera-aligned coordinates) are projected; the coverage of their
+    bounding rectangle is zero unless the box is in front of the camera and small.  Returns also
+    the nearest corner depth for the depth test.
+    """
     n = tables.resolution
-    corners = jnp.stack(
-        [
-            jnp.stack([x, y, z])
-            for x in (rel_lo[0], rel_hi[0])
-            for y in (rel_lo[1], rel_hi[1])
-            for z in (rel_lo[2], rel_hi[2])
-        ]
-    )  # [8, 3]
-    lat = sg_r * corners[:, ax_r]
-    fwd0 = sg_f * corners[:, ax_f]
-    vert0 = corners[:, 1]
-    zc = ct * fwd0 - st * vert0  # optical-axis depth
-    yc = st * fwd0 + ct * vert0
-    ok = jnp.all(zc > 0.05)
-    zs = jnp.maximum(zc, 0.05)
     scale = n / (2 * tables.tan)
-    px_u = lat / zs * scale + n / 2  # column coordinate
-    px_v = n / 2 - yc / zs * scale  # row coordinate
-    u0, u1 = jnp.min(px_u), jnp.max(px_u)
-    v0, v1 = jnp.min(px_v), jnp.max(px_v)
-    small = ok & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
-    if visible is not None:
-        small = small & visible[o]
-    cov = _coverage(v0, v1, n)[:, None] * _coverage(u0, u1, n)[None, :]
-    w = jnp.where(small & ~hit & (jnp.min(zc) < depth), cov, 0.0)
-    out = []
+    us, vs, zs = [], [], []
+    for lat in (lat_lo, lat_hi):
+        for f in (f_lo, f_hi):
+            for y in (y_lo, y_hi):
+                z = ct * f - st * y  # optical-axis depth
+                yc = st * f + ct * y
+                zz = jnp.maximum(z, 0.05)
+                us.append(lat / zz * scale + n / 2)
+                vs.append(n / 2 - yc / zz * scale)
+                zs.append(z)
+    mn = lambda xs: functools.reduce(jnp.minimum, xs)  # noqa: E731  (scalar chains, not reductions)
+    mx = lambda xs: functools.reduce(jnp.maximum, xs)  # noqa: E731
+    u0, u1, v0, v1, z_min = mn(us), mx(us), mn(vs), mx(vs), mn(zs)
+    small = (z_min > 0.05) & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
+    cov_r = jnp.where(small, _coverage(v0, v1, n), 0.0)
+    return cov_r, _coverage(u0, u1, n), z_min
+
+
+def _blend(rgbc, px, w):
+    """rgbc + w·(px − rgbc) per colour channel, class kept."""
+    out = rgbc & jnp.uint32(0xFF000000)
     for s in (0, 8, 16):
         a = ((rgbc >> s) & 255).astype(jnp.float32)
         b = ((px >> s) & 255).astype(jnp.float32)
-        out.append(jnp.floor(a + w * (b - a) + 0.5).astype(jnp.uint32) << s)
-    return out[0] | out[1] | out[2] | (rgbc & jnp.uint32(0xFF000000))
+        out = out | (jnp.floor(a + w * (b - a) + 0.5).astype(jnp.uint32) << s)
+    return out

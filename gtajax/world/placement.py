@@ -20,12 +20,25 @@ class Placement(NamedTuple):
     colour: jax.Array  # int32 [7]: palette index per category
 
 
-def sample_placement(key: jax.Array, slot_mask: jax.Array) -> Placement:
-    """Distinct slots among ``slot_mask`` (bool [S_max], at least 7 True) and random colours."""
+def sample_placement(key: jax.Array, num_slots: jax.Array) -> Placement:
+    """Distinct uniformly random slots among the first ``num_slots`` (≥ 7) and random colours.
+
+    Sequential sampling without replacement: the i-th draw is uniform over the ``n − i`` slots
+    not yet taken, decoded by stepping over the taken ones in ascending order — O(7²) scalar
+    work instead of a sort over all slots (this runs every step for the optimistic reset).
+    """
     k1, k2 = jax.random.split(key)
-    # a uniformly random permutation of the valid slots: sort random keys, invalid ones last
-    u = jax.random.uniform(k1, slot_mask.shape) + jnp.where(slot_mask, 0.0, 2.0)
-    slot = jnp.argsort(u)[: objects.NUM_CATEGORIES].astype(jnp.int32)
+    m = objects.NUM_CATEGORIES
+    u = jax.random.uniform(k1, (m,))
+    n = jnp.asarray(num_slots, jnp.int32)
+    big = jnp.int32(2**30)
+    taken = jnp.full((m,), big, jnp.int32)
+    for i in range(m):
+        x = jnp.minimum(jnp.floor(u[i] * (n - i)).astype(jnp.int32), n - i - 1)
+        for c in range(i):  # ascending order of the taken ones
+            x = x + (x >= jnp.sort(taken)[c])
+        taken = taken.at[i].set(x)
+    slot = taken
     sizes = jnp.asarray(objects.PALETTE_SIZES)
     colour = jnp.floor(jax.random.uniform(k2, (objects.NUM_CATEGORIES,)) * sizes).astype(jnp.int32)
     return Placement(slot, jnp.minimum(colour, sizes - 1))

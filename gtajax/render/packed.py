@@ -1,0 +1,61 @@
+"""The hot-path pixel format and a fusion fence (PERFORMANCE_NOTES.md, "the per-step image").
+
+Training frames travel as one ``uint32`` per pixel::
+
+    bits  0–15  RGB565 colour
+    bits 16–30  planar depth in millimetres (0 … 32.767 m)
+    bit  31     target mask (the pixel shows the episode's target)
+
+Composing a frame is a long chain of cheap element-wise selects; XLA on CPU happily fuses such a
+chain into *every* consumer, so reading colour, depth and mask separately would re-run the whole
+ray–box chain once per channel (measured here: 45 K frames/s packed vs 1 K unpacked).
+``materialize`` fences the packed frame into a buffer first: a ``lax.cond`` with a run-time
+predicate is a fusion boundary XLA keeps (``lax.optimization_barrier`` is not, on CPU), and a
+``custom_vmap`` rule lifts it to the whole batch so it survives ``vmap``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+DEPTH_SCALE = 1000.0  # packed depth units per metre
+DEPTH_MAX_UNITS = 32767
+
+
+@jax.custom_batching.custom_vmap
+def materialize(x):
+    """Identity that forces ``x`` (an integer array) into its own buffer."""
+    flat = x.reshape(-1)
+    keep = (flat[0] | 1) != 0  # always true, but only known at run time
+    return jax.lax.cond(keep, lambda v: v, lambda v: v + 1, x)
+
+
+@materialize.def_vmap
+def _materialize_batched(axis_size, in_batched, x):
+    return materialize(x), in_batched[0]
+
+
+def pack_frame(rgbc, depth, target):
+    """uint32 [H, W] from packed rgb888+class, depth (m) and a bool target mask."""
+    r5 = (rgbc >> 3) & 31
+    g6 = (rgbc >> 10) & 63
+    b5 = (rgbc >> 19) & 31
+    mm = jnp.clip(jnp.round(depth * DEPTH_SCALE), 0, DEPTH_MAX_UNITS).astype(jnp.uint32)
+    return r5 | (g6 << 5) | (b5 << 11) | (mm << 16) | (target.astype(jnp.uint32) << 31)
+
+
+def unpack_rgb(px):
+    """uint8 [..., 3]: RGB565 expanded to 8 bits per channel (bit replication)."""
+    r = px & 31
+    g = (px >> 5) & 63
+    b = (px >> 11) & 31
+    return jnp.stack([(r << 3) | (r >> 2), (g << 2) | (g >> 4), (b << 3) | (b >> 2)], axis=-1).astype(jnp.uint8)
+
+
+def unpack_depth(px):
+    return ((px >> 16) & DEPTH_MAX_UNITS).astype(jnp.float32) / DEPTH_SCALE
+
+
+def unpack_mask(px):
+    return (px >> 31).astype(jnp.bool_)

@@ -1,0 +1,94 @@
+"""Session-scoped fixtures shared by all tests.
+
+Compiling and building scenes dominates test time, so every kitchen/scene is built ONCE per
+session and shared: use ``synthetic_scene_16`` / ``synthetic_scene_32`` for the small
+hand-made kitchen, or the ``scenes`` factory (``scenes("kitchen_01", 16)``) for any kitchen
+(name, path or ``Kitchen``) at any resolution, memoised for the session.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from gtajax.world.materials import BUILTIN_MATERIALS
+from gtajax.world.spec import Box, KitchenSpec
+
+# A 3 m × 3 m test kitchen.  Geometry chosen so the tests can reason about it by hand:
+# - the start cell (4, 4) (camera at x = z = 1.125) faces +z, and the table's only slot row is
+#   at z = 2.125, exactly 1.0 m in front of it (slot x = 1.125 is on the camera's axis);
+# - looking −x from the start, the nearest surface on the optical axis is the outer wall at
+#   x = 0, 1.125 m away (nothing else is in that half of the room above the counter);
+# - an interior wall stub, a shelf and a stool give occlusion and non-receptacle geometry.
+SYNTHETIC_SPEC = KitchenSpec(
+    name="synthetic_3x3",
+    split="train",
+    size=(3.0, 3.0),
+    height=2.5,
+    boxes=(
+        Box("cabinet/wood", (0.0, 0.0, 0.0), (3.0, 0.86, 0.6)),
+        Box("counter/granite", (0.0, 0.86, 0.0), (3.0, 0.9, 0.6), receptacle=True),
+        Box("table", (0.75, 0.7, 1.95), (1.5, 0.75, 2.3), receptacle=True),
+        Box("table", (0.75, 0.0, 1.95), (0.8, 0.7, 2.0)),
+        Box("table", (1.45, 0.0, 2.25), (1.5, 0.7, 2.3)),
+        Box("shelf", (2.6, 0.0, 1.0), (3.0, 1.2, 2.0), receptacle=True),
+        Box("wall/blue", (2.0, 0.0, 2.5), (2.1, 2.5, 3.0)),
+        Box("stool", (2.2, 0.0, 0.9), (2.45, 0.6, 1.15)),
+        Box("fridge", (0.0, 0.0, 2.4), (0.6, 1.85, 3.0)),
+    ),
+    start=(1.125, 1.125, 0.0),
+    materials=dict(BUILTIN_MATERIALS),
+    source="<tests/conftest.py synthetic_3x3>",
+)
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in kitchens present right now (they may still be being written)."""
+    try:
+        from gtajax.world.kitchen_file import builtin_kitchen_names
+
+        return list(builtin_kitchen_names())
+    except Exception:  # noqa: BLE001 - the module or the data may not exist yet
+        return []
+
+
+@pytest.fixture(scope="session")
+def synthetic_spec() -> KitchenSpec:
+    return SYNTHETIC_SPEC
+
+
+@pytest.fixture(scope="session")
+def synthetic_kitchen(synthetic_spec):
+    from gtajax.world.kitchen import build_kitchen
+
+    return build_kitchen(synthetic_spec)
+
+
+@pytest.fixture(scope="session")
+def scenes():
+    """Factory ``scenes(kitchen, resolution)`` → Scene, built once per session and memoised.
+
+    ``kitchen`` is a built-in name, a file path or a ``Kitchen``; unloadable kitchens raise.
+    """
+    from gtajax.scene import build_scene
+    from gtajax.world.kitchen import Kitchen, load_kitchen
+
+    memo: dict = {}
+
+    def get(kitchen, resolution: int = 16):
+        k = kitchen if isinstance(kitchen, Kitchen) else load_kitchen(kitchen)
+        key = (id(k), resolution)
+        if key not in memo:
+            memo[key] = (k, build_scene(k, resolution))  # keep k alive so id() stays unique
+        return memo[key][1]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def synthetic_scene_16(scenes, synthetic_kitchen):
+    return scenes(synthetic_kitchen, 16)
+
+
+@pytest.fixture(scope="session")
+def synthetic_scene_32(scenes, synthetic_kitchen):
+    return scenes(synthetic_kitchen, 32)

@@ -1,0 +1,327 @@
+"""The renderer against an independent NumPy reference (``tests/reference.py``), the cached path
+against the direct path, scene invariants, the built-in kitchens, and input errors.
+
+Scenes are built once per session (``conftest.py``); the reference is slow float64 NumPy, so
+the pose samples are small but random (fixed seeds).
+"""
+
+from __future__ import annotations
+
+import re
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reference as ref
+from conftest import builtin_names
+from gtajax.render.frame import compose_objects, ray_tables, render, static_cached
+from gtajax.render.shading import FACE_SHADE
+from gtajax.scene import build_scene
+from gtajax.world import objects
+from gtajax.world.kitchen import load_kitchen
+from gtajax.world.materials import CLASS_ID
+from gtajax.world.placement import Placement
+from gtajax.world.spec import KitchenError
+
+BUILTINS = builtin_names()
+# a few built-ins of different shapes for the (slower) pixel-level comparisons
+SAMPLE_BUILTINS = ("kitchen_01", "kitchen_06", "kitchen_10", "kitchen_11")
+KITCHENS = ("synthetic",) + SAMPLE_BUILTINS
+DEPTH_TOL = 1e-4  # metres
+# The comparison must cover most pixels, or it proves nothing.  Cameras sit at voxel centres and
+# pixel directions are simple fractions, so some rays pass *exactly* through voxel edges (e.g.
+# the image diagonals, |u| = |v|): those are legitimately ambiguous, up to ~20 % of a 16 px pose.
+MAX_AMBIGUOUS_POSE = 0.35
+MAX_AMBIGUOUS = 0.15  # over all compared poses
+
+
+def _scene(request, scenes, name: str, resolution: int):
+    if name == "synthetic":
+        return scenes(request.getfixturevalue("synthetic_kitchen"), resolution)
+    if name not in BUILTINS:
+        pytest.skip(f"built-in kitchen {name} is not written yet (have {len(BUILTINS)})")
+    return scenes(name, resolution)
+
+
+def _random_placement(rng, scene) -> Placement:
+    s = len(scene.slots)
+    assert s >= objects.NUM_CATEGORIES, f"{scene.name}: only {s} slots"
+    slot = rng.choice(s, objects.NUM_CATEGORIES, replace=False).astype(np.int32)
+    colour = (rng.random(objects.NUM_CATEGORIES) * objects.PALETTE_SIZES).astype(np.int32)
+    return Placement(jnp.asarray(slot), jnp.asarray(colour))
+
+
+def _placement(slot_idx) -> Placement:
+    return Placement(jnp.asarray(np.asarray(slot_idx, np.int32)), jnp.zeros(objects.NUM_CATEGORIES, jnp.int32))
+
+
+def _pose_seeing(rng, scene, slot_idx):
+    """A random pose that sees at least one of the given slots (a random pose if none does)."""
+    vis = scene.visible[:, np.asarray(slot_idx)].any(axis=1)
+    poses = np.nonzero(vis)[0]
+    pose = int(rng.choice(poses)) if len(poses) else int(rng.integers(scene.num_poses))
+    return pose // 16, (pose // 4) % 4, pose % 4
+
+
+def _cam(scene, cell):
+    return ref.camera_position(scene.kitchen.cells[cell])
+
+
+# ----------------------------------------------------------------------------- (a) vs reference
+def test_reference_camera_matches_scene_cameras(synthetic_scene_16):
+    s = synthetic_scene_16
+    want = np.stack([ref.camera_position(c) for c in s.kitchen.cells])
+    np.testing.assert_allclose(s.cams, want, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", KITCHENS)
+def test_static_render_matches_reference(request, scenes, name):
+    res = 16
+    s = _scene(request, scenes, name, res)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    poses = [(int(rng.integers(len(s.cams))), int(rng.integers(4)), int(rng.integers(4))) for _ in range(8)]
+    floor = CLASS_ID["floor"]
+    compared = 0
+    for cell, yaw, pitch in poses:
+        f = render(s, cell, yaw, pitch)  # cached path; (b) holds it equal to the direct path
+        r = ref.render_static(s.kitchen, _cam(s, cell), yaw, pitch, res)
+        ok = ~r["ambiguous"]
+        assert ok.mean() >= 1 - MAX_AMBIGUOUS_POSE, f"{name} pose {(cell, yaw, pitch)}: {1 - ok.mean():.0%} ambiguous"
+        where = f"{name} cell {cell} yaw {yaw} pitch {pitch}"
+        bad = ok & (f.classes != r["classes"])
+        assert not bad.any(), f"{where}: classes differ at {np.argwhere(bad)[:5].tolist()}"
+        err = np.where(ok, np.abs(f.depth - r["depth"]), 0.0)
+        assert err.max() <= DEPTH_TOL, f"{where}: depth off by {err.max():.2e} m at {np.unravel_index(err.argmax(), err.shape)}"
+        want_rgb, unsure = ref.expected_static_rgb(s.kitchen, r, FACE_SHADE, floor_class=floor)
+        okc = ok & ~unsure
+        diff = np.where(okc[..., None], np.abs(f.rgb.astype(int) - want_rgb), 0)
+        assert diff.max() <= 1, f"{where}: rgb differs by {diff.max()} at {np.argwhere(diff.max(-1) > 1)[:5].tolist()}"
+        compared += int(ok.sum())
+    assert compared >= (1 - MAX_AMBIGUOUS) * len(poses) * res * res
+
+
+@pytest.mark.parametrize("name", ("synthetic", "kitchen_01"))
+def test_static_render_matches_reference_32px(request, scenes, name):
+    s = _scene(request, scenes, name, 32)
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        cell, yaw, pitch = int(rng.integers(len(s.cams))), int(rng.integers(4)), int(rng.integers(4))
+        f = render(s, cell, yaw, pitch, cached=False)
+        r = ref.render_static(s.kitchen, _cam(s, cell), yaw, pitch, 32)
+        ok = ~r["ambiguous"]
+        assert ok.mean() >= 1 - MAX_AMBIGUOUS_POSE
+        assert not (ok & (f.classes != r["classes"])).any()
+        assert np.where(ok, np.abs(f.depth - r["depth"]), 0).max() <= DEPTH_TOL
+
+
+@pytest.mark.parametrize("name", KITCHENS)
+def test_objects_match_reference(request, scenes, name):
+    res = 16 if name != "synthetic" else 32
+    s = _scene(request, scenes, name, res)
+    rng = np.random.default_rng(3 + zlib.crc32(name.encode()))
+    object_pixels = 0
+    for _ in range(6):
+        pl = _random_placement(rng, s)
+        cell, yaw, pitch = _pose_seeing(rng, s, np.asarray(pl.slot))
+        f = render(s, cell, yaw, pitch, placement=pl)
+        lo, hi = ref.object_boxes(s.slots, np.asarray(pl.slot))
+        r = ref.render_frame(s.kitchen, _cam(s, cell), yaw, pitch, res, lo, hi)
+        ok = ~r["ambiguous"]
+        where = f"{name} cell {cell} yaw {yaw} pitch {pitch} slots {np.asarray(pl.slot).tolist()}"
+        bad = ok & (f.classes != r["classes"])
+        assert not bad.any(), f"{where}: classes differ at {np.argwhere(bad)[:5].tolist()}: " \
+                              f"got {f.classes[bad][:5]}, want {r['classes'][bad][:5]}"
+        err = np.where(ok, np.abs(f.depth - r["depth"]), 0.0)
+        assert err.max() <= DEPTH_TOL, f"{where}: depth off by {err.max():.2e}"
+        object_pixels += int((ok & (r["owner"] >= 0)).sum())
+    assert object_pixels > 0, f"{name}: no object pixel was compared"
+
+
+# ----------------------------------------------------------------------------- (b) cached == direct
+@pytest.mark.parametrize("name,res", [("synthetic", 16), ("synthetic", 32), ("kitchen_06", 16)])
+def test_cached_equals_direct(request, scenes, name, res):
+    s = _scene(request, scenes, name, res)
+    rng = np.random.default_rng(11)
+    for i in range(6):
+        pl = _random_placement(rng, s)
+        cell, yaw, pitch = _pose_seeing(rng, s, np.asarray(pl.slot)) if i % 2 == 0 else (
+            int(rng.integers(len(s.cams))), int(rng.integers(4)), int(rng.integers(4)))
+        a = render(s, cell, yaw, pitch, placement=pl, cached=True)
+        b = render(s, cell, yaw, pitch, placement=pl, cached=False)
+        where = f"{name}@{res} cell {cell} yaw {yaw} pitch {pitch}"
+        np.testing.assert_array_equal(a.classes, b.classes, err_msg=where)
+        np.testing.assert_array_equal(a.rgb, b.rgb, err_msg=where)
+        np.testing.assert_array_equal(a.depth, b.depth, err_msg=where)
+
+
+# ----------------------------------------------------------------------------- (c) invariants
+def _all_scenes_no_cache():
+    return ["synthetic"] + list(BUILTINS)
+
+
+@pytest.fixture(scope="session")
+def nocache_scenes(synthetic_kitchen):
+    """Scenes without the pose cache (slots/visibility only), built lazily once per session."""
+    memo = {}
+
+    def get(name):
+        if name not in memo:
+            k = synthetic_kitchen if name == "synthetic" else load_kitchen(name)
+            memo[name] = build_scene(k, 16, cache=False)
+        return memo[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", _all_scenes_no_cache())
+def test_slots_on_receptacle_tops_and_reachable(nocache_scenes, name):
+    s = nocache_scenes(name)
+    vox = s.kitchen.voxels
+    assert len(s.slots) >= objects.NUM_CATEGORIES, f"{name}: {len(s.slots)} slots < 7"
+    for n, (x, y, z) in enumerate(s.slots.astype(np.float64)):
+        # voxel (i, j, k) spans [(i-1)v, iv): the surface at y is the boundary between j-1 and j
+        i, k = int(np.floor(x / ref.VOXEL)) + 1, int(np.floor(z / ref.VOXEL)) + 1
+        j = int(round(y / ref.VOXEL)) + 1
+        assert abs(y / ref.VOXEL - round(y / ref.VOXEL)) < 1e-4, f"{name} slot {n}: y={y} not on a voxel face"
+        below, above = int(vox.grid[i, j - 1, k]), int(vox.grid[i, j, k])
+        assert below > 0 and vox.materials[below - 1].receptacle, \
+            f"{name} slot {n} {(x, y, z)}: below is {vox.materials[below - 1].name if below else 'empty'}"
+        assert above == 0, f"{name} slot {n} {(x, y, z)}: above is {vox.materials[above - 1].name}"
+    # reachable: some navigable cell sees it within 1.0 m
+    assert s.success_cells.shape == (len(s.cams), len(s.slots))
+    assert s.success_cells.any(axis=0).all(), f"{name}: unreachable slots {np.nonzero(~s.success_cells.any(0))[0]}"
+    pts = s.slots + np.array([0, ref.SLOT_LIFT, 0], np.float32)
+    dist = np.linalg.norm(pts[None] - s.cams[:, None], axis=-1)
+    assert (dist[s.success_cells] <= 1.0 + 1e-6).all()
+    assert (s.visible.reshape(len(s.cams), 16, -1).any(1)[s.success_cells]).all()
+
+
+@pytest.mark.parametrize("name", _all_scenes_no_cache())
+def test_start_cell_navigable(nocache_scenes, name):
+    k = nocache_scenes(name).kitchen
+    i, j = k.cells[k.start_cell]
+    assert k.navigable[i, j] and k.free[i, j]
+    sx, sz, yaw = k.spec.start
+    np.testing.assert_allclose(ref.camera_position((i, j))[[0, 2]], [sx, sz], atol=1e-9)
+    assert k.start_yaw == int(round(yaw / 90)) % 4
+
+
+@pytest.mark.parametrize("name", ("synthetic", "kitchen_01", "kitchen_11"))
+def test_slot_visibility_matches_reference(nocache_scenes, name):
+    if name != "synthetic" and name not in BUILTINS:
+        pytest.skip(f"built-in kitchen {name} is not written yet")
+    s = nocache_scenes(name)
+    rng = np.random.default_rng(5)
+    cells = np.arange(len(s.cams)) if name == "synthetic" else rng.choice(len(s.cams), min(40, len(s.cams)), replace=False)
+    cams = np.stack([ref.camera_position(s.kitchen.cells[c]) for c in cells])
+    want, amb = ref.slot_visibility(s.kitchen, cams, s.slots)
+    got = s.visible.reshape(len(s.cams), 16, -1)[cells]
+    ok = ~amb
+    assert ok.mean() > 0.95
+    bad = ok & (got != want)
+    assert not bad.any(), f"{name}: visibility differs at (cell, pose, slot) {[(int(cells[a]), b, c) for a, b, c in np.argwhere(bad)[:5]]}"
+    assert want.any(), "the sample saw no slot at all"
+    # success cells: seen from the cell and within 1.0 m (the reference's own verdict)
+    pts = s.slots.astype(np.float64) + np.array([0, ref.SLOT_LIFT, 0])
+    near = np.linalg.norm(pts[None] - cams[:, None], axis=-1) <= 1.0
+    ok_c = ~amb.any(axis=1) & (np.abs(np.linalg.norm(pts[None] - cams[:, None], axis=-1) - 1.0) > 1e-5)
+    succ = want.any(axis=1) & near
+    assert not (ok_c & (s.success_cells[cells] != succ)).any()
+
+
+def test_apple_one_metre_ahead_shows_up(synthetic_scene_32):
+    s = synthetic_scene_32
+    k = s.kitchen
+    cell = k.start_cell
+    cam = s.cams[cell].astype(np.float64)
+    apple = objects.CATEGORIES.index("Apple")
+    # (i) the real table slot exactly 1.0 m ahead (conftest geometry), others behind the camera
+    table = np.nonzero((np.abs(s.slots[:, 0] - cam[0]) < 1e-6) & (np.abs(s.slots[:, 2] - cam[2] - 1.0) < 1e-6))[0]
+    assert len(table) == 1, "the synthetic kitchen lost its slot 1 m in front of the start"
+    behind = [n for n in np.nonzero(s.slots[:, 2] < cam[2])[0] if n != table[0]][: objects.NUM_CATEGORIES - 1]
+    slot_idx = np.array(behind[:apple] + [table[0]] + behind[apple:], np.int32)
+    assert slot_idx[apple] == table[0]
+    for pitch in range(4):  # the Apple is 37.6° below the horizon: seen unless looking up 30°
+        f = render(s, cell, 0, pitch, placement=_placement(slot_idx))
+        assert (f.classes == objects.OBJECT_CLASS_IDS[apple]).any() == (pitch != 0), f"pitch {pitch}"
+        others = [c for c in objects.OBJECT_CLASS_IDS if c != objects.OBJECT_CLASS_IDS[apple]]
+        assert not np.isin(f.classes, others).any()
+    # (ii) an Apple floating 1.0 m ahead on the optical axis of the level camera
+    pts = np.repeat((cam - np.array([0.0, 0.0, 1.0]))[None], objects.NUM_CATEGORIES, 0)  # behind
+    pts[apple] = cam + np.array([0.0, -objects.SIZES[apple, 1] / 2, 1.0])
+    pl = _placement(np.arange(objects.NUM_CATEGORIES))
+    pose = s.pose_index(cell, 0, 1)
+    rgbc, depth = static_cached(s.cache_rgbc, s.cache_depth, pose, 32)
+    compose = jax.jit(lambda *a: compose_objects(ray_tables(32), *a))
+    rgbc, depth, hit, _ = compose(rgbc, depth, jnp.asarray(cam, jnp.float32), jnp.int32(0), jnp.int32(1),
+                                  jnp.asarray(pts, jnp.float32), pl)
+    cls = np.asarray(rgbc) >> 24
+    mask = cls == objects.OBJECT_CLASS_IDS[apple]
+    assert mask[15:17, 15:17].all() and mask.sum() == 4, mask.astype(int)[13:19, 13:19]
+    np.testing.assert_allclose(np.asarray(depth)[mask], 1.0 - objects.SIZES[apple, 2] / 2, atol=1e-5)
+    assert np.asarray(hit).tolist() == [c == apple for c in range(objects.NUM_CATEGORIES)]
+
+
+def test_wall_in_front_gives_its_distance(synthetic_scene_32):
+    s = synthetic_scene_32
+    cell = s.kitchen.start_cell
+    cam = s.cams[cell]
+    for cached in (True, False):
+        f = render(s, cell, 3, 1, cached=cached)  # yaw 3 looks along −x: the outer wall at x = 0
+        wall = f.classes == CLASS_ID["wall"]
+        assert wall[14:18, 14:18].all()
+        assert wall.mean() > 0.3
+        # planar depth: the whole wall plane x = 0 is at the same depth
+        np.testing.assert_allclose(f.depth[wall], cam[0], atol=DEPTH_TOL)
+    f = render(s, cell, 0, 1)  # +z: the far wall at z = 3.0 behind the table
+    assert abs(f.depth[15, 15] - (3.0 - cam[2])) < DEPTH_TOL
+
+
+# ----------------------------------------------------------------------------- (d) builtins differ
+def test_builtin_kitchens_differ():
+    if len(BUILTINS) < 15:
+        pytest.skip(f"only {len(BUILTINS)} of the 15 built-in kitchens exist yet")
+    from gtajax.world.kitchen_file import builtin_kitchen_names
+
+    assert len(builtin_kitchen_names("train")) == 10 and len(builtin_kitchen_names("test")) == 5
+    ks = [load_kitchen(n) for n in BUILTINS]
+    areas = [k.navigable_area for k in ks]
+    sizes = [k.spec.size for k in ks]
+    # no two kitchens alike in size and navigable area; a coincidental equal area is fine
+    assert len(set(zip(sizes, areas))) == len(ks), f"kitchens alike: {list(zip(BUILTINS, sizes, areas))}"
+    assert len(set(areas)) >= len(ks) - 3, f"navigable areas repeat: {sorted(areas)}"
+    assert max(areas) >= 2 * min(areas), f"navigable areas barely vary: {sorted(areas)}"
+    assert len(set(sizes)) >= len(ks) - 2, f"kitchen sizes repeat: {sizes}"
+    masks = {(k.navigable.shape, k.navigable.tobytes()) for k in ks}
+    assert len(masks) == len(ks), "two kitchens have the same navigable grid"
+    grids = {k.voxels.grid.tobytes() for k in ks}
+    assert len(grids) == len(ks)
+    for k in ks:
+        assert 10.0 <= k.floor_area <= 80.0, f"{k.name}: floor {k.floor_area} m² is not kitchen-sized"
+        assert len(k.cells) >= 30, f"{k.name}: only {len(k.cells)} navigable cells"
+
+
+# ----------------------------------------------------------------------------- (e) bad input
+def test_unknown_kitchen_name():
+    with pytest.raises(KitchenError, match="no_such_kitchen"):
+        load_kitchen("no_such_kitchen")
+
+
+def test_pose_off_the_grid(synthetic_scene_16):
+    with pytest.raises(KitchenError, match=r"999"):
+        synthetic_scene_16.cell_index(999, 999)
+    with pytest.raises(KitchenError):
+        render(synthetic_scene_16, (999, 999), 0, 1)
+    with pytest.raises(KitchenError, match="yaw"):
+        render(synthetic_scene_16, 0, 4, 1)
+    with pytest.raises(KitchenError, match="pitch"):
+        render(synthetic_scene_16, 0, 0, -1)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "32", True, None])
+def test_bad_resolution(synthetic_kitchen, bad):
+    with pytest.raises(ValueError, match=re.escape(repr(bad))):
+        build_scene(synthetic_kitchen, bad)
