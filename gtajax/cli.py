@@ -38,3 +38,17 @@ def parse_kv(argv: list[str], allowed: dict[str, object]) -> dict[str, object]:
         except ValueError:
             raise UserError(f"{k}={v!r} is not a valid {type(d).__name__}") from None
     return out
+
+
+def reexec_with_hugepages() -> None:
+    """Restart this process once with glibc's huge-page malloc.
+
+    Fresh large buffers fault in 2 MB pages instead of 4 KB ones (PERFORMANCE_NOTES.md: 1.7× on
+    rendering here).  The variable must be set before the process starts, hence the re-exec with
+    the original command line; ``GTAJAX_NO_REEXEC=1`` opts out (tests set it).
+    """
+    import os
+
+    if os.environ.get("GLIBC_TUNABLES") is None and os.environ.get("GTAJAX_NO_REEXEC") != "1":
+        env = dict(os.environ, GLIBC_TUNABLES="glibc.malloc.hugetlb=1")
+        os.execve(sys.executable, list(sys.orig_argv), env)
