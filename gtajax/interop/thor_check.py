@@ -1,0 +1,148 @@
+"""Check the AI2-THOR import against the data it came from, and render each kitchen's start view.
+
+    python -m gtajax.interop.thor_check ../shared/thor-kitchens [out=thor_check/] [res=128] [png=yes|no] [kitchens=paper|all|FloorPlan1,FloorPlan2]
+
+For every imported kitchen (default: the paper's 15, FloorPlan1–10 and 21–25) it prints the
+navigable cells against the data's reachable cells (both counts, the % of data cells navigable,
+and the navigable cells the data does not list), the slots ``P_s`` after ``build_scene`` 's
+visibility filter (and how many lie on counter tops), and writes ``<out>/<FloorPlan>.png``: the
+view from the start pose with one random placement of the seven objects (PIL; ``png=no`` skips
+it — rendering compiles once per kitchen, ~13 s each on two CPU cores).  A folder that is
+not a THOR kitchens folder prints one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gtajax.world.spec import KitchenError
+
+PAPER = [f"FloorPlan{i}" for i in (*range(1, 11), *range(21, 26))]
+
+
+def kitchen_figures(spec, folder, scene) -> dict:
+    """Navigation and slot figures of one imported kitchen (``scene`` from ``build_scene``)."""
+    from gtajax.interop.thor import thor_reachable_cells
+
+    k = scene.kitchen
+    data = np.zeros_like(k.navigable)
+    reach = thor_reachable_cells(spec, folder)
+    data[reach[:, 0], reach[:, 1]] = True
+    nav = k.navigable
+    both = int((data & nav).sum())
+    return {
+        "name": spec.name,
+        "split": spec.split,
+        "size": spec.size,
+        "data": int(data.sum()),
+        "navigable": int(nav.sum()),
+        "data_navigable": both,
+        "pct": 100.0 * both / max(int(data.sum()), 1),
+        "extra": int((nav & ~data).sum()),
+        "slots": len(scene.slots),
+        "counter_slots": int(slot_classes(spec, scene.slots).count("counter")),
+        "boxes": len(spec.boxes),
+    }
+
+
+def slot_classes(spec, slots) -> list[str]:
+    """The class of the receptacle box each slot stands on (its top face holds the slot)."""
+    out = []
+    for x, y, z in np.asarray(slots, np.float64):
+        cls = "?"
+        for b in spec.boxes:
+            if b.receptacle and abs(b.hi[1] - y) < 0.026 and b.lo[0] <= x <= b.hi[0] and b.lo[2] <= z <= b.hi[2]:
+                cls = spec.materials[b.material].cls
+        out.append(cls)
+    return out
+
+
+def render_start(scene, path: Path, seed: int = 0) -> None:
+    import jax
+    import jax.numpy as jnp
+    from PIL import Image
+
+    from gtajax.render.camera import START_PITCH
+    from gtajax.render.frame import render
+    from gtajax.world.placement import sample_placement
+
+    placement = sample_placement(jax.random.PRNGKey(seed), jnp.int32(len(scene.slots)))
+    frame = render(scene, scene.kitchen.start_cell, scene.kitchen.start_yaw, START_PITCH, placement, cached=False)
+    Image.fromarray(frame.rgb).save(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    opts = {"out": "thor_check", "res": "128", "png": "yes", "kitchens": "paper"}
+    pos = []
+    for a in argv:
+        if "=" in a and a.split("=", 1)[0] in opts:
+            k, v = a.split("=", 1)
+            opts[k] = v
+        elif a.startswith("-"):
+            print(__doc__.strip().splitlines()[2].strip())
+            return 0 if a in ("-h", "--help") else 2
+        else:
+            pos.append(a)
+    if len(pos) != 1:
+        print("usage: python -m gtajax.interop.thor_check <thor-kitchens folder> [out=thor_check/] [res=128] [png=yes|no] [kitchens=paper]")
+        return 2
+    root = Path(pos[0])
+    if opts["kitchens"] == "paper":
+        names = PAPER
+    elif opts["kitchens"] == "all":
+        names = sorted((p.name for p in root.glob("FloorPlan*") if p.is_dir()), key=lambda s: (len(s), s))
+    else:
+        names = [n for n in opts["kitchens"].split(",") if n]
+    if not root.is_dir() or not names or not all((root / n / "objects.json").is_file() for n in names):
+        missing = [n for n in names if not (root / n / "objects.json").is_file()]
+        print(f"thor_check: {root} is not an AI2-THOR kitchens folder (no FloorPlanN/objects.json"
+              f"{' for ' + ', '.join(missing[:3]) + ('…' if len(missing) > 3 else '') if missing and root.is_dir() else ''})")
+        return 2
+    try:
+        res = int(opts["res"])
+    except ValueError:
+        print(f"thor_check: res must be an integer, got {opts['res']!r}")
+        return 2
+    out = Path(opts["out"])
+    out.mkdir(parents=True, exist_ok=True)
+
+    from gtajax.interop.thor import load_thor_kitchen
+    from gtajax.scene import build_scene
+    from gtajax.world.kitchen import build_kitchen
+
+    head = f"{'kitchen':12s} {'split':5s} {'room m':>11s} {'data':>5s} {'nav':>5s} {'data∩nav':>8s} {'%data':>6s} {'extra':>5s} {'slots':>5s} {'counter':>7s}  png"
+    print(head)
+    rows = []
+    t0 = time.perf_counter()
+    for n in names:
+        folder = root / n
+        try:
+            spec = load_thor_kitchen(folder)
+            scene = build_scene(build_kitchen(spec), res, cache=False)
+        except KitchenError as e:
+            print(f"{n:12s} ERROR {e}")
+            rows.append(None)
+            continue
+        f = kitchen_figures(spec, folder, scene)
+        png = out / f"{n}.png" if opts["png"] != "no" else "-"
+        if png != "-":
+            render_start(scene, png)
+        rows.append(f)
+        print(f"{n:12s} {f['split']:5s} {f['size'][0]:5.2f}×{f['size'][1]:<5.2f} {f['data']:5d} {f['navigable']:5d} "
+              f"{f['data_navigable']:8d} {f['pct']:6.1f} {f['extra']:5d} {f['slots']:5d} {f['counter_slots']:7d}  {png}")
+    ok = [r for r in rows if r is not None]
+    if ok:
+        print(f"{len(ok)}/{len(rows)} kitchens imported in {time.perf_counter() - t0:.0f} s; "
+              f"data cells navigable {min(r['pct'] for r in ok):.1f}–{max(r['pct'] for r in ok):.1f} %, "
+              f"extra navigable cells {min(r['extra'] for r in ok)}–{max(r['extra'] for r in ok)}, "
+              f"slots {min(r['slots'] for r in ok)}–{max(r['slots'] for r in ok)}")
+    return 0 if len(ok) == len(rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

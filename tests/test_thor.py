@@ -1,0 +1,238 @@
+"""The AI2-THOR importer (gtajax.interop.thor) and its check command (gtajax.interop.thor_check).
+
+The paper-kitchen tests read ``../shared/thor-kitchens`` beside the repository (reference data,
+never copied into the repo) and are skipped when it is absent.  A small hand-written THOR-format
+kitchen (written to ``tmp_path``, no reference data) covers the importer's mechanics everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gtajax.interop import thor, thor_check
+from gtajax.world.kitchen import build_kitchen, load_kitchen
+from gtajax.world.spec import CELL, KitchenError, KitchenSpec
+
+THOR = (Path(__file__).parents[1] / ".." / "shared" / "thor-kitchens").resolve()
+needs_thor = pytest.mark.skipif(not (THOR / "start_poses.json").is_file(),
+                                reason=f"AI2-THOR kitchen data not found at {THOR} (reference data beside the repo)")
+
+TRAIN = [f"FloorPlan{i}" for i in range(1, 11)]
+TEST = [f"FloorPlan{i}" for i in range(21, 26)]
+
+# Acceptance figures, per kitchen (the brief asked for ≥ 90 % of the data's cells navigable and
+# few navigable cells the data does not list).  Measured with the defaults (kerbs on): 100.0 % of
+# the data's cells navigable in all 15 paper kitchens, and 0–2 extra cells (the paper's start
+# cell of FloorPlan10 and the bridges that join isolated listed cells to the start's region).
+MIN_DATA_NAVIGABLE_PCT = 98.0
+MAX_EXTRA_FRACTION = 0.03  # extra navigable cells / the data's cells
+# With kerbs=False (unlisted free cells next to listed ones stay open): measured 100.0 % and
+# 0–22 % extra cells (FloorPlan23: 27 of 123, FloorPlan24: 14 of 78).
+MAX_EXTRA_FRACTION_NO_KERBS = 0.25
+MIN_SLOTS = 7  # one per object category (gtajax.env.bank)
+
+
+# --------------------------------------------------------------------------------------------
+# A tiny THOR-format kitchen (hand-written here, not reference data)
+
+
+def _obj(kind, lo, hi, pickupable=False, i=0):
+    return {"objectId": f"{kind}|{i}", "objectType": kind, "position": [(a + b) / 2 for a, b in zip(lo, hi)],
+            "rotation": [0, 0, 0], "aabb": {"min": lo, "max": hi}, "receptacle": kind in ("CounterTop", "DiningTable"),
+            "pickupable": pickupable, "openable": False, "isOpen": False, "parentReceptacles": []}
+
+
+def _write_tiny(root: Path, name: str = "FloorPlan1", start: bool = True) -> Path:
+    """A 3 m × 3 m room: an L-shaped counter (its box covers open floor), a fridge, a mug."""
+    folder = root / name
+    folder.mkdir(parents=True)
+    objs = [
+        _obj("Floor", [-1.5, -0.1, -1.5], [1.5, 0.0, 1.5]),
+        _obj("CounterTop", [-1.5, 0.9, -1.5], [1.5, 0.92, 0.0]),  # L: only the z < -0.9 band and x < -0.9 are real
+        _obj("Fridge", [0.8, 0.0, 0.8], [1.5, 1.8, 1.5]),
+        _obj("Mug", [-1.3, 0.92, -1.3], [-1.2, 1.02, -1.2], pickupable=True),
+        _obj("Apple", [-1.0, 0.92, -1.3], [-0.9, 1.02, -1.2], pickupable=True),
+        _obj("StoveBurner", [0.0, 0.92, -1.4], [0.2, 0.95, -1.2]),
+    ]
+    (folder / "objects.json").write_text(json.dumps(objs))
+    reach = []
+    for gx in range(-2, 5):
+        for gz in range(-2, 5):
+            x, z = gx * CELL, gz * CELL
+            if x <= 1.0 and z <= 1.0 and not (x >= 0.5 and z >= 0.5):
+                reach.append({"x": x, "z": z})
+    (folder / "reachable.json").write_text(json.dumps(reach))
+    if start:
+        (root / "start_poses.json").write_text(json.dumps(
+            {"train": [name], "test": [], "poses": {name: {"x": 0.0, "z": 0.25, "yaw": 268.0}}}))
+    return folder
+
+
+def test_tiny_kitchen_import(tmp_path):
+    folder = _write_tiny(tmp_path)
+    spec = thor.load_thor_kitchen(folder)
+    assert isinstance(spec, KitchenSpec) and spec.name == "FloorPlan1" and spec.split == "train"
+    # AI2-THOR grid points land on cell centres: (x − origin) / 0.25 − 0.5 is an integer.
+    for o in spec.origin:
+        assert abs((0.0 - o) / CELL - 0.5 - round((0.0 - o) / CELL - 0.5)) < 1e-9
+    assert spec.start[2] == 270.0
+    assert abs(spec.start[0] + spec.origin[0] - 0.0) < 1e-9 and abs(spec.start[1] + spec.origin[1] - 0.25) < 1e-9
+    k = build_kitchen(spec)
+    reach = thor.thor_reachable_cells(spec, folder)
+    data = np.zeros_like(k.navigable)
+    data[reach[:, 0], reach[:, 1]] = True
+    assert (k.navigable == data).all()  # kerbs on: exactly the listed cells
+    mats = {spec.materials[b.material].cls for b in spec.boxes}
+    assert {"counter", "cabinet", "fridge", "clutter", "stove", "burner"} <= mats
+    # the target categories are not part of the static scene; the counter holds slots
+    assert not any(b.lo[0] < spec.size[0] and "apple" in b.material for b in spec.boxes)
+    assert "counter" in thor_check.slot_classes(spec, k.candidate_slots)
+    # load_kitchen accepts the spec as a reference
+    assert load_kitchen(spec).spec is spec
+
+
+def test_tiny_kitchen_defaults_and_errors(tmp_path):
+    folder = _write_tiny(tmp_path, start=False)
+    spec = thor.load_thor_kitchen(folder)
+    reach = thor.thor_reachable_cells(spec, folder)
+    # documented start: the listed cell nearest the centroid, yaw 0
+    c = reach.mean(axis=0)
+    best = reach[np.argmin(((reach - c) ** 2).sum(1))]
+    assert spec.start == ((best[0] + 0.5) * CELL, (best[1] + 0.5) * CELL, 0.0)
+    with pytest.raises(KitchenError, match="does not exist"):
+        thor.load_thor_kitchen(tmp_path / "nope")
+    (folder / "objects.json").write_text("[{")
+    thor._load_cached.cache_clear()
+    with pytest.raises(KitchenError, match=r"objects\.json.*malformed JSON"):
+        thor.load_thor_kitchen(folder)
+    (folder / "objects.json").unlink()
+    with pytest.raises(KitchenError, match=r"objects\.json does not exist"):
+        thor.load_thor_kitchen(folder)
+    with pytest.raises(KitchenError, match="missing kitchen folder"):
+        thor.thor_kitchen_names(tmp_path, "test")  # FloorPlan21–25 are not there
+
+
+def test_check_command_bad_folder(tmp_path, capsys):
+    assert thor_check.main([str(tmp_path / "nope")]) == 2
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and "not an AI2-THOR kitchens folder" in out[0]
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's 15 kitchens
+
+
+@pytest.fixture(scope="module")
+def specs():
+    return {n: thor.load_thor_kitchen(THOR / n) for n in TRAIN + TEST}
+
+
+@pytest.fixture(scope="module")
+def envs():
+    from gtajax.env.core import EnvConfig, ObjectNavEnv
+
+    out = {}
+    for split in ("both_seen", "unseen_scenes"):
+        env = ObjectNavEnv(EnvConfig(scenes=f"thor:{THOR}", split=split, resolution=16))
+        out[split] = (env, env.default_params())
+    return out
+
+
+@pytest.fixture(scope="module")
+def scenes(envs):
+    return {s.name: s for env, _ in envs.values() for s in env.scenes}
+
+
+@needs_thor
+def test_paper_split():
+    assert thor.thor_kitchen_names(THOR, "train") == TRAIN
+    assert thor.thor_kitchen_names(THOR, "test") == TEST
+    refs = thor.thor_kitchen_refs(THOR, "test")
+    assert [r.name for r in refs] == TEST and all(r.split == "test" for r in refs)
+    from gtajax.env.splits import split_kitchens
+
+    assert [r.name for r in split_kitchens("unseen_objects", f"thor:{THOR}")] == TRAIN
+
+
+@needs_thor
+def test_all_paper_kitchens_import(specs):
+    poses = json.loads((THOR / "start_poses.json").read_text())["poses"]
+    for name, spec in specs.items():
+        assert spec.split == ("train" if name in TRAIN else "test")
+        reach = json.loads((THOR / name / "reachable.json").read_text())
+        for p in reach[:5]:
+            u = (p["x"] - spec.origin[0]) / CELL - 0.5
+            w = (p["z"] - spec.origin[1]) / CELL - 0.5
+            assert abs(u - round(u)) < 1e-6 and abs(w - round(w)) < 1e-6, name
+        sp = poses[name]
+        assert abs(spec.start[0] + spec.origin[0] - sp["x"]) < 1e-6, name
+        assert abs(spec.start[1] + spec.origin[1] - sp["z"]) < 1e-6, name
+        assert spec.start[2] == (round(sp["yaw"] / 90) % 4) * 90
+        for b in spec.boxes:  # inside the room
+            assert 0 <= b.lo[0] <= b.hi[0] <= spec.size[0] + 1e-9 and 0 <= b.lo[2] <= b.hi[2] <= spec.size[1] + 1e-9
+
+
+@needs_thor
+def test_navigable_cells_match_data(scenes, specs):
+    for name, spec in specs.items():
+        f = thor_check.kitchen_figures(spec, THOR / name, scenes[name])
+        assert f["pct"] >= MIN_DATA_NAVIGABLE_PCT, f
+        assert f["extra"] <= MAX_EXTRA_FRACTION * f["data"], f
+
+
+@needs_thor
+def test_navigable_cells_without_kerbs():
+    for name in ("FloorPlan1", "FloorPlan23"):
+        spec = thor.load_thor_kitchen(THOR / name, kerbs=False)
+        k = build_kitchen(spec)
+        reach = thor.thor_reachable_cells(spec, THOR / name)
+        data = np.zeros_like(k.navigable)
+        data[reach[:, 0], reach[:, 1]] = True
+        assert (data & k.navigable).sum() >= MIN_DATA_NAVIGABLE_PCT / 100 * data.sum()
+        assert (k.navigable & ~data).sum() <= MAX_EXTRA_FRACTION_NO_KERBS * data.sum()
+
+
+@needs_thor
+def test_slots_on_counters(scenes, specs):
+    for name, spec in specs.items():
+        s = scenes[name]
+        assert len(s.slots) >= MIN_SLOTS, (name, len(s.slots))
+        assert "counter" in thor_check.slot_classes(spec, s.slots), name
+
+
+@needs_thor
+def test_start_poses_navigable(scenes, specs):
+    for name, spec in specs.items():
+        k = scenes[name].kitchen
+        i, j = k.cells[k.start_cell]
+        assert k.navigable[i, j]
+        assert ((i + 0.5) * CELL, (j + 0.5) * CELL) == spec.start[:2]
+        assert k.start_yaw == int(spec.start[2]) // 90
+
+
+@needs_thor
+def test_episode_in_each_kitchen(envs):
+    for split, (env, params) in envs.items():
+        names = [s.name for s in env.scenes]
+        assert names == (TRAIN if split == "both_seen" else TEST)
+        b = 2
+        keys = jax.random.split(jax.random.PRNGKey(0), b)
+        for i in range(len(names)):
+            p = params._replace(kitchens=jnp.array([i], jnp.int32))
+            obs, state = env.reset_batch(keys, p)
+            assert (np.asarray(state.kitchen) == i).all()
+            assert obs["rgb"].shape == (b, 16, 16, 3)
+            for t, a in enumerate((0, 2, 0, 1, 4)):
+                k = jax.random.split(jax.random.PRNGKey(t + 1), b)
+                obs, state, reward, done, info = env.step_batch(k, state, jnp.full((b,), a, jnp.int32), p)
+            assert np.isfinite(np.asarray(reward)).all()
+            cells = np.asarray(state.cell)
+            assert (np.asarray(p.bank.cell_kitchen)[cells] == i).all(), names[i]
+            assert math.isclose(float(np.asarray(state.t)[0]), 5.0)
