@@ -82,6 +82,50 @@ def load_run(run_dir: str):
     return cfg, jax.tree_util.tree_unflatten(treedef, host), pcfg, ecfg, meta
 
 
+class LoadedPolicy:
+    """A run's policy for one-env-at-a-time use (the replay tool): ``initial_carry`` / ``act``."""
+
+    def __init__(self, run_dir: str, greedy: bool = False):
+        import jax
+
+        from gtajax.learn import trainer as T
+        from gtajax.learn.policy import apply_policy, initial_hidden
+
+        self.cfg, self.params, self.pcfg, self.ecfg, _ = load_run(str(run_dir))
+        self.env_overrides = {"feedback": self.ecfg.feedback, "resolution": self.ecfg.resolution,
+                              "max_steps": self.ecfg.max_steps}
+        pcfg, feedback = self.pcfg, self.ecfg.feedback
+        self._hidden0 = lambda: initial_hidden(pcfg, 1)
+
+        @jax.jit
+        def act(params, key, obs, hidden, reset, embeddings):
+            pobs = T.policy_obs(T.compact_obs(obs, feedback), embeddings, pcfg)
+            logits, _, hidden = apply_policy(params, pcfg, pobs, hidden, reset)
+            a = jax.numpy.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
+            return a.astype(jax.numpy.int32), hidden
+
+        self._act = act
+        from gtajax.env import language
+
+        self._embeddings = jax.numpy.asarray(language.load_language_table().embeddings)
+
+    def initial_carry(self):
+        import jax.numpy as jnp
+
+        return self._hidden0(), jnp.ones((1,), jnp.float32)
+
+    def act(self, key, obs_batch, carry):
+        import jax.numpy as jnp
+
+        hidden, reset = carry
+        a, hidden = self._act(self.params, key, obs_batch, hidden, reset, self._embeddings)
+        return a, (hidden, jnp.zeros((1,), jnp.float32))
+
+
+def load_run_policy(run_dir) -> LoadedPolicy:
+    return LoadedPolicy(str(run_dir))
+
+
 def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
                    feedback: str | None = None, greedy: bool = False, seed: int = 0, chunk: int = 50,
                    progress=None) -> dict:

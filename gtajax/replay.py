@@ -223,7 +223,7 @@ class ScriptedPolicy:
 class RunPolicy:
     """Adapter from the trainer's loaded policy to the replay's ``begin``/``act`` protocol.
 
-    ``loaded`` is whatever ``gtajax.learn.trainer.load_run_policy(run_dir)`` returns; the
+    ``loaded`` is whatever ``gtajax.evaluate.load_run_policy(run_dir)`` returns; the
     contract assumed here (to be confirmed when the trainer lands): an object with
     ``initial_carry()`` and ``act(key, obs_batch, carry) -> (action, carry)``, where
     ``obs_batch`` is the env's observation for a batch of one with ``target_embedding`` (and
@@ -247,7 +247,7 @@ class RunPolicy:
 
 
 def load_policy(run_dir) -> RunPolicy:
-    """The policy of a run folder's checkpoint, through ``gtajax.learn.trainer.load_run_policy``.
+    """The policy of a run folder's checkpoint, through ``gtajax.evaluate.load_run_policy``.
 
     Kept apart on purpose: the trainer is written elsewhere; this is the one place to wire it.
     Raises ``UserError`` (one line) when the folder is missing, or when it has no checkpoint this
@@ -263,10 +263,10 @@ def load_policy(run_dir) -> RunPolicy:
     if not any("ckpt" in n or "checkpoint" in n for n in names):
         raise UserError(f"run folder {run_dir} has no checkpoint")
     try:
-        from gtajax.learn.trainer import load_run_policy  # type: ignore[import-not-found]
+        from gtajax.evaluate import load_run_policy
     except Exception as e:  # noqa: BLE001 - ImportError, or a trainer module that fails to import
         raise UserError(f"run folder {run_dir} has no checkpoint this gtajax can load "
-                        f"(gtajax.learn.trainer.load_run_policy is unavailable: {e})") from None
+                        f"(the run loader is unavailable: {e})") from None
     try:
         loaded = load_run_policy(run_dir)
     except Exception as e:  # noqa: BLE001 - a corrupt or foreign checkpoint can fail in any way
