@@ -260,7 +260,7 @@ class ObjectNavEnv:
         state = state._replace(target_visible=jnp.any(packed.unpack_mask(px)))
         return self._observe(k2, state, params, px, jnp.bool_(False)), state
 
-    def step(self, key, state: EnvState, action, params: EnvParams):
+    def step(self, key, state: EnvState, action, params: EnvParams, autoreset: bool = True):
         cfg = self.config
         b = params.bank
         k_reset, k_obs = jax.random.split(key)
@@ -301,7 +301,7 @@ class ObjectNavEnv:
         consecutive = asked & (state.prev_action == ASK)
         vapid = asked & (lam_before < cfg.vapid_fraction * state.lambda0)
         insignificant = asked & (dlam < cfg.gamma)
-        is_nav_action = (a >= 0) & (a <= STOP)
+        is_nav_action = nav  # MoveAhead … LookDown; Stop is not a navigation action (paper §III-D)
         stats = EpisodeStats(
             distance=st.distance + moved * CELL,
             asks=st.asks + asked,
@@ -369,13 +369,18 @@ class ObjectNavEnv:
             target=state.target, teacher=state.teacher, t=t, prev_action=jnp.where(invalid, state.prev_action, a),
             phi=phi, lambda0=state.lambda0, target_visible=state.target_visible, stats=stats,
         )
-        # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
-        fresh = self._fresh(k_reset, params)
-        new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
+        if autoreset:
+            # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
+            fresh = self._fresh(k_reset, params)
+            new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
+            shown = asked_ok & ~done
+        else:
+            # --- no reset (gymnasium / brax adapters): the terminal state and its own view
+            new_state, shown = cont, asked_ok
         px, classes = self._frame(new_state, params, with_classes=cfg.info_classes)
         target_visible = jnp.any(packed.unpack_mask(px))
         new_state = new_state._replace(target_visible=target_visible)
-        obs = self._observe(k_obs, new_state, params, px, asked_ok & ~done)
+        obs = self._observe(k_obs, new_state, params, px, shown)
         # the frame (and these two) belong to the new state: the fresh episode's start where done
         info["target_visible"] = target_visible
         if classes is not None:
