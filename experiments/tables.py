@@ -1,0 +1,246 @@
+"""``python -m experiments.tables table=all`` — the paper's Tables I–IV with gtajax's own commands.
+
+For every table it needs, this trains the runs (``python -m gtajax.train``), evaluates them
+(``python -m gtajax.evaluate``) and writes ``experiments/results/table<N>.md`` and ``.json``:
+mean ± standard deviation over seeds beside the paper's numbers, with the command and the commit.
+
+It resumes where it stopped: a finished run (its checkpoint says ``finished``) is reused, an
+unfinished one continues with ``resume=true``, an evaluation whose ``eval.json`` matches the
+requested settings is reused.  So the full set can be completed over several invocations.
+
+Keys: ``table`` (1, 2, 3, 4 or all), ``seeds`` (default 3), ``total_steps`` (default 10M),
+``episodes`` (per kitchen and object, default 100), ``runs`` (folder of the runs, default
+``experiments/runs``), ``results`` (default ``experiments/results``), ``train_args`` (extra
+``key=value`` pairs for training, space separated), ``only_report`` (write the tables from what
+exists, train nothing).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+from experiments import paper
+from gtajax.cli import UserError, fail, parse_kv
+
+DEFAULTS = {"table": "all", "seeds": 3, "total_steps": 10_000_000, "episodes": 100, "runs": "experiments/runs",
+            "results": "experiments/results", "train_args": "", "only_report": False}
+TABLE_METHODS = {1: ("baseline", "feedback", "semi25", "semi75"), 2: ("baseline", "feedback", "semi25", "semi75"),
+                 3: ("feedback", "semi25", "semi75"), 4: ("baseline", "binary", "language", "feedback")}
+SPLITS = paper.SPLIT_ORDER
+
+
+def _run_dir(a, method, seed):
+    return os.path.join(a["runs"], f"{method}-s{seed}")
+
+
+def _finished(run_dir) -> bool:
+    meta = os.path.join(run_dir, "checkpoint.json")
+    if not os.path.exists(meta):
+        return False
+    with open(meta) as f:
+        return bool(json.load(f).get("finished"))
+
+
+def _sh(cmd: list[str]) -> None:
+    print("$ " + " ".join(cmd), flush=True)
+    r = subprocess.run(cmd)
+    if r.returncode != 0:
+        raise UserError(f"command failed with exit code {r.returncode}: {' '.join(cmd)}")
+
+
+def ensure_run(a, method, seed) -> str:
+    d = _run_dir(a, method, seed)
+    if _finished(d):
+        return d
+    if a["only_report"]:
+        raise FileNotFoundError(d)
+    cmd = [sys.executable, "-m", "gtajax.train", f"curriculum={method}", f"seed={seed}",
+           f"total_steps={a['total_steps']}", f"out={d}", "quiet=true", *a["train_args"].split()]
+    if os.path.exists(os.path.join(d, "checkpoint.npz")):
+        cmd.append("resume=true")
+    _sh(cmd)
+    return d
+
+
+def ensure_eval(a, method, seed, noise=False) -> dict:
+    d = _run_dir(a, method, seed)
+    name = "eval_noisy.json" if noise else "eval.json"
+    path = os.path.join(d, name)
+    want = {"episodes": a["episodes"], "noise": noise}
+    if os.path.exists(path):
+        with open(path) as f:
+            rep = json.load(f)
+        if all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
+            return rep
+    if a["only_report"]:
+        raise FileNotFoundError(path)
+    cmd = [sys.executable, "-m", "gtajax.evaluate", f"run={d}", f"episodes={a['episodes']}", f"out={path}",
+           "quiet=true", f"noise={'true' if noise else 'false'}"]
+    if method != "baseline":
+        cmd.append(f"baseline={ensure_run(a, 'baseline', seed)}")
+    _sh(cmd)
+    with open(path) as f:
+        return json.load(f)
+
+
+def _stat(values):
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not v:
+        return None
+    m = sum(v) / len(v)
+    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
+    return {"mean": m, "std": sd, "n": len(v), "values": v}
+
+
+def _cell(s, scale=100.0, digits=1):
+    if s is None:
+        return "–"
+    return f"{s['mean'] * scale:.{digits}f} ± {s['std'] * scale:.{digits}f}"
+
+
+def _metric(reports, split, teacher, key):
+    out = []
+    for rep in reports:
+        for r in rep["results"]:
+            if r["split"] == split and r["teacher_present"] == teacher:
+                out.append(r["metrics"][key])
+    return _stat(out)
+
+
+def collect(a, methods, noise_for=()):
+    reps = {}
+    for m in methods:
+        reps[m] = []
+        for s in range(a["seeds"]):
+            try:
+                ensure_run(a, m, s)
+                reps[m].append(ensure_eval(a, m, s))
+            except FileNotFoundError:
+                pass
+    for m in noise_for:
+        reps[m + "+noise"] = []
+        for s in range(a["seeds"]):
+            try:
+                ensure_run(a, m, s)
+                reps[m + "+noise"].append(ensure_eval(a, m, s, noise=True))
+            except FileNotFoundError:
+                pass
+    return reps
+
+
+def _header(n, title, a, cmd):
+    return [f"# Table {n}: {title}", "", f"Command: `{cmd}`  ", f"Commit: `{_commit()}`  ",
+            f"Seeds: {a['seeds']}, {a['total_steps']:,} training steps each, {a['episodes']} evaluation episodes per "
+            "kitchen and object. gtajax: mean ± std over seeds; paper: the published number.", ""]
+
+
+def table1(a, reps, cmd):
+    rows = ["| teacher | method | " + " | ".join(f"SR {s}" for s in SPLITS) + " | " +
+            " | ".join(f"SPL {s}" for s in SPLITS) + " |", "|---|---|" + "---|" * 8]
+    data = {}
+    for (teacher, m), p in paper.TABLE1.items():
+        cells, d = [], {}
+        for key in ("sr", "spl"):
+            for i, s in enumerate(SPLITS):
+                st = _metric(reps.get(m, []), s, teacher, key)
+                d[f"{key}/{s}"] = st
+                cells.append(f"{_cell(st)} ({p[key][i]})")
+        data[f"{'present' if teacher else 'absent'}/{m}"] = d
+        rows.append(f"| {'present' if teacher else 'absent'} | {m} | " + " | ".join(cells) + " |")
+    return _header(1, "SR / SPL (%) — gtajax (paper)", a, cmd) + rows, data
+
+
+def table2(a, reps, cmd):
+    rows = ["| teacher | method | " + " | ".join(f"nav {s}" for s in SPLITS) + " | " +
+            " | ".join(f"ask {s}" for s in SPLITS) + " |", "|---|---|" + "---|" * 8]
+    data = {}
+    for (teacher, m), p in paper.TABLE2.items():
+        cells, d = [], {}
+        for key, pk in (("nav_dlambda", "nav"), ("ask_dlambda", "ask")):
+            for i, s in enumerate(SPLITS):
+                st = _metric(reps.get(m, []), s, teacher, key)
+                d[f"{key}/{s}"] = st
+                pv = "–" if p[pk] is None else p[pk][i]
+                cells.append(f"{_cell(st, 1.0, 2)} ({pv})")
+        data[f"{'present' if teacher else 'absent'}/{m}"] = d
+        rows.append(f"| {'present' if teacher else 'absent'} | {m} | " + " | ".join(cells) + " |")
+    return _header(2, "average decrease in uncertainty per navigation / Ask action — gtajax (paper)", a, cmd) + rows, data
+
+
+def table3(a, reps, cmd):
+    keys = (("ask_pct", "ask"), ("consecutive_pct", "consecutive"), ("vapid_pct", "vapid"),
+            ("insignificant_pct", "insignificant"))
+    rows = ["| method | statistic | " + " | ".join(SPLITS) + " |", "|---|---|" + "---|" * 4]
+    data = {}
+    for m, p in paper.TABLE3.items():
+        for key, pk in keys:
+            cells = []
+            for i, s in enumerate(SPLITS):
+                st = _metric(reps.get(m, []), s, True, key)
+                data[f"{m}/{key}/{s}"] = st
+                cells.append(f"{_cell(st, 1.0)} ({p[pk][i]})")
+            rows.append(f"| {m} | % {pk} | " + " | ".join(cells) + " |")
+    gam = sorted({rep.get("gamma") for r in reps.values() for rep in r})
+    return _header(3, "ask statistics (%), teacher present — gtajax (paper)", a, cmd) + rows + [
+        "", f"γ used (10 % of the Baseline's average Δλ over all actions, per seed): {gam}"], data
+
+
+def table4(a, reps, cmd):
+    rows = ["| method | " + " | ".join(f"SR {s}" for s in SPLITS) + " | " +
+            " | ".join(f"SPL {s}" for s in SPLITS) + " |", "|---|" + "---|" * 8]
+    data = {}
+    for m, p in paper.TABLE4.items():
+        src = "feedback+noise" if m == "noisy" else m
+        cells, d = [], {}
+        for key in ("sr", "spl"):
+            for i, s in enumerate(SPLITS):
+                st = _metric(reps.get(src, []), s, True, key)
+                d[f"{key}/{s}"] = st
+                cells.append(f"{_cell(st)} ({p[key][i]})")
+        data[m] = d
+        rows.append(f"| {m} | " + " | ".join(cells) + " |")
+    return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd) + rows, data
+
+
+def _commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return ""
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(x in ("-h", "--help") for x in argv):
+        print(__doc__)
+        return 0
+    try:
+        a = parse_kv(argv, DEFAULTS)
+        tables = (1, 2, 3, 4) if a["table"] == "all" else (int(a["table"]),) if a["table"] in ("1", "2", "3", "4") else None
+        if not tables:
+            raise UserError(f"table={a['table']!r}; allowed: 1, 2, 3, 4, all")
+        cmd = "python -m experiments.tables " + " ".join(argv)
+        os.makedirs(a["results"], exist_ok=True)
+        t0 = time.time()
+        for n in tables:
+            reps = collect(a, TABLE_METHODS[n], noise_for=("feedback",) if n == 4 else ())
+            lines, data = {1: table1, 2: table2, 3: table3, 4: table4}[n](a, reps, cmd)
+            md = os.path.join(a["results"], f"table{n}.md")
+            with open(md, "w") as f:
+                f.write("\n".join(lines) + "\n")
+            with open(os.path.join(a["results"], f"table{n}.json"), "w") as f:
+                json.dump({"command": cmd, "commit": _commit(), "settings": a, "data": data}, f, indent=1)
+            print(f"wrote {md}")
+        print(f"done in {(time.time() - t0) / 60:.1f} min")
+    except UserError as e:
+        fail(str(e))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
