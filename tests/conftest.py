@@ -92,3 +92,45 @@ def synthetic_scene_16(scenes, synthetic_kitchen):
 @pytest.fixture(scope="session")
 def synthetic_scene_32(scenes, synthetic_kitchen):
     return scenes(synthetic_kitchen, 32)
+
+
+# ------------------------------------------------------------------------------------------------
+# Environment fixtures (tests/test_env.py).  Compiling the jitted step dominates those tests, so
+# every env is made once per session; all of them share one kitchen bank (``env_params``): pass
+# it to their functions, never call ``default_params`` on the others (it would build a second
+# bank).  η is part of the params, so ``env_params._replace(teacher=...)`` changes it without a
+# recompile.
+# ------------------------------------------------------------------------------------------------
+ENV_KITCHENS = ("kitchen_06", "kitchen_11", "kitchen_15")  # small: 2 training + 1 test kitchen
+ENV_RESOLUTION = 16
+ENV_TEACHER = 0.25
+
+
+@pytest.fixture(scope="session")
+def env_factory():
+    """Factory ``env_factory(feedback)`` → ``ObjectNavEnv`` over ``ENV_KITCHENS`` at 16 px, η = 0.25,
+    memoised (so each env's ``step_batch`` / ``reset_batch`` compiles once per batch shape)."""
+    from gtajax.env.core import EnvConfig, ObjectNavEnv
+
+    memo: dict = {}
+
+    def get(feedback: str = "segmentation"):
+        if feedback not in memo:
+            memo[feedback] = ObjectNavEnv(
+                EnvConfig(kitchens=ENV_KITCHENS, resolution=ENV_RESOLUTION, teacher=ENV_TEACHER, feedback=feedback)
+            )
+        return memo[feedback]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def env_params(env_factory):
+    """The shared ``EnvParams`` (bank of ``ENV_KITCHENS`` at 16 px, η = 0.25), built once."""
+    return env_factory("segmentation").default_params()
+
+
+@pytest.fixture(scope="session")
+def env_scenes(env_factory, env_params):
+    """The ``Scene`` s of the shared bank, in bank order."""
+    return env_factory("segmentation").scenes

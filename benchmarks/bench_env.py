@@ -1,0 +1,347 @@
+"""Environment steps/s with random actions versus the number of environments.
+
+jax       : one jitted ``lax.scan`` over ``T`` steps of the vmapped ``ObjectNavEnv.step`` (random
+            actions drawn inside the scan, auto-reset included), feedback = segmentation, the
+            uncertainty map on, default resolution (32 px), the both_seen split (10 kitchens).  The
+            observation is kept alive by folding a checksum of its pixels and feedback mask into
+            the carry (otherwise XLA would drop the render).  Timed after a warm-up call; median
+            (and best) of ``--repeats`` calls.
+gym       : the same through ``gtajax.interop.gym.ObjectNavVectorEnv`` (numpy actions in, numpy
+            observations/infos out, per step), when that module exists.
+reference : ``tests/reference_env.py`` — the NumPy one-env-at-a-time step (rendering each frame with
+            the package's cached renderer) — stepping environments one at a time in a Python
+            loop: "the classic simulator".  Measured in the same run; the speed-up ratio is
+            jax steps/s ÷ reference steps/s.
+map off   : the same jax scan with the Φ update replaced by the identity
+            (``gtajax.uncertainty.update`` monkeypatched to return ``phi``: "phi_update_off") and
+            additionally λ = ΣΦ − max Φ replaced by 0 ("map_off"); the map's share of the step is
+            ``1 − steps/s(on) / steps/s(off)`` (issue 4 wants < 20 %).
+hires     : the jax scan at 64 px for 4096 environments (full run only).
+
+    python benchmarks/bench_env.py            # full run (~15 min on 2 cores)
+    python benchmarks/bench_env.py --quick    # smoke run: one small kitchen, 16 px, 8 envs, no 64 px
+
+The script re-executes itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` when that is not set
+(it gave 1.7× on rendering here).  Writes ``benchmarks/results/env.json`` (``--out``) and prints a
+table.  The machine may be shared: the load average is recorded with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent
+REPO = ROOT.parent
+DEFAULT_OUT = ROOT / "results" / "env.json"
+HUGETLB = "glibc.malloc.hugetlb=1"
+
+FULL = dict(
+    split="both_seen",
+    kitchens=(),
+    resolution=32,
+    batches=(64, 256, 1024, 4096, 8192),
+    steps_total=1 << 17,  # env steps per timed call: T = clip(steps_total / batch, 16, 256)
+    map_off_batches=(1024, 4096),
+    map_off_variants=("phi_update_off", "map_off"),
+    hires=(64, 4096),
+    gym_batches=(64, 256, 1024, 4096, 8192),
+    gym_steps_total=1 << 15,
+    reference_envs=16,
+    reference_seconds=10.0,
+    repeats=5,
+)
+QUICK = dict(
+    split="both_seen",
+    kitchens=("kitchen_06",),
+    resolution=16,
+    batches=(8,),
+    steps_total=32,
+    map_off_batches=(8,),
+    map_off_variants=("map_off",),
+    hires=None,  # (resolution, batch) of the high-resolution run; none in the smoke run
+    gym_batches=(8,),
+    gym_steps_total=32,
+    reference_envs=2,
+    reference_seconds=0.5,
+    repeats=2,
+)
+
+
+def _scan_len(cfg, batch):
+    return int(np.clip(cfg["steps_total"] // batch, 2 if cfg is QUICK else 16, 256))
+
+
+def make_env(split, kitchens, resolution):
+    """The core env (shared with the gymnasium adapter's cache when that module exists)."""
+    from gtajax.env.core import EnvConfig, ObjectNavEnv
+
+    config = EnvConfig(split=split, kitchens=tuple(kitchens), feedback="segmentation", teacher=1.0,
+                       resolution=resolution)
+    try:
+        from gtajax.interop.gym import core_env
+
+        return core_env(config)
+    except ImportError:
+        env = ObjectNavEnv(config)
+        env.default_params()
+        return env
+
+
+def rollout_fn(env, steps: int):
+    """jit(scan of the vmapped step): (key, states, params) → (states, checksum, episodes ended).
+
+    ``params`` (the bank, hundreds of MB) enter as an argument, never as a compiled constant."""
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    n_actions = env.num_actions
+
+    def run(key, states, params):
+        def body(carry, _):
+            key, states, acc, eps = carry
+            key, ka, ks = jax.random.split(key, 3)
+            b = states.t.shape[0]
+            actions = jax.random.randint(ka, (b,), 0, n_actions)
+            obs, states, reward, done, info = step(jax.random.split(ks, b), states, actions, params)
+            # keep the observation alive: a checksum of the packed pixels and the feedback mask
+            acc = acc + jnp.sum(obs["pixels"]) + jnp.sum(obs["mask"]).astype(jnp.uint32)
+            return (key, states, acc, eps + jnp.sum(done)), None
+
+        init = (key, states, jnp.uint32(0), jnp.int32(0))
+        (key, states, acc, eps), _ = jax.lax.scan(body, init, None, length=steps)
+        return states, acc, eps
+
+    return jax.jit(run)
+
+
+def time_jax(env, batch, steps, repeats, seed=0):
+    params = env.default_params()
+    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    fn = rollout_fn(env, steps)
+    t0 = time.perf_counter()
+    states, acc, eps = fn(jax.random.PRNGKey(seed + 1), states, params)  # compile + warm-up
+    jax.block_until_ready(acc)
+    compile_s = time.perf_counter() - t0
+    times, episodes = [], 0
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        states, acc, eps = fn(jax.random.PRNGKey(seed + 2 + r), states, params)
+        jax.block_until_ready((states, acc))
+        times.append(time.perf_counter() - t0)
+        episodes += int(eps)
+    n = batch * steps
+    return {
+        "batch": batch,
+        "scan_steps": steps,
+        "steps_per_s_median": n / statistics.median(times),
+        "steps_per_s_best": n / min(times),
+        "seconds_median": statistics.median(times),
+        "compile_and_first_call_s": compile_s,
+        "episodes_ended_per_call": episodes / repeats,
+    }
+
+
+class _MapOff:
+    """Context manager: the Φ update is the identity (and, with ``lam``, λ is 0)."""
+
+    def __init__(self, lam: bool):
+        self.lam = lam
+
+    def __enter__(self):
+        from gtajax import uncertainty as unc
+
+        self.unc = unc
+        self.saved = (unc.update, unc.uncertainty)
+        unc.update = lambda phi, *a, **k: phi
+        if self.lam:
+            unc.uncertainty = lambda phi, mask: jnp.zeros(phi.shape[:-1], jnp.float32)
+        return self
+
+    def __exit__(self, *exc):
+        self.unc.update, self.unc.uncertainty = self.saved
+
+
+def time_gym(cfg, batch, repeats, seed=0):
+    try:
+        from gtajax.interop.gym import ObjectNavVectorEnv
+    except ImportError as e:
+        return {"batch": batch, "skipped": f"gtajax.interop.gym.ObjectNavVectorEnv unavailable ({e})"}
+    venv = ObjectNavVectorEnv(num_envs=batch, split=cfg["split"], feedback="segmentation", teacher=1.0,
+                              resolution=cfg["resolution"], kitchens=tuple(cfg["kitchens"]))
+    rng = np.random.default_rng(seed)
+    steps = max(2, cfg["gym_steps_total"] // batch)
+    t0 = time.perf_counter()
+    venv.reset(seed=seed)
+    venv.step(rng.integers(0, venv.single_action_space.n, batch))  # compile + warm-up
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        acts = rng.integers(0, venv.single_action_space.n, (steps, batch))
+        t0 = time.perf_counter()
+        for a in acts:
+            obs, reward, term, trunc, info = venv.step(a)
+        times.append(time.perf_counter() - t0)
+    n = batch * steps
+    return {
+        "batch": batch,
+        "steps_per_call": steps,
+        "steps_per_s_median": n / statistics.median(times),
+        "steps_per_s_best": n / min(times),
+        "compile_and_first_call_s": compile_s,
+    }
+
+
+def time_reference(env, cfg, seed=0):
+    sys.path.insert(0, str(REPO / "tests"))
+    from reference_env import ReferenceEnv, run_loop
+
+    params = env.default_params()
+    ref = ReferenceEnv(env.scenes, env.config, np.asarray(params.categories),
+                       cache=(params.bank.cache_rgbc, params.bank.cache_depth), seed=seed)
+    n_envs = cfg["reference_envs"]
+    run_loop(ref, n_envs, 2, seed)  # compile the renderer
+    steps, elapsed, rounds = 0, 0.0, 0
+    while elapsed < cfg["reference_seconds"] or rounds < 2:
+        t0 = time.perf_counter()
+        steps += run_loop(ref, n_envs, 10, seed + rounds)
+        elapsed += time.perf_counter() - t0
+        rounds += 1
+    return {"envs": n_envs, "steps": steps, "seconds": elapsed, "steps_per_s": steps / elapsed}
+
+
+def _row(label, r):
+    if "skipped" in r:
+        return f"{label:<28s} {r['batch']:>6d}   skipped: {r['skipped']}"
+    return (f"{label:<28s} {r['batch']:>6d} {r['steps_per_s_median']:>14,.0f} {r['steps_per_s_best']:>14,.0f}"
+            f" {r.get('compile_and_first_call_s', 0):>9.1f}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="tiny smoke run")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="JSON output path")
+    ap.add_argument("--repeats", type=int, default=None)
+    args = ap.parse_args(argv)
+    cfg = dict(QUICK if args.quick else FULL)
+    if args.repeats:
+        cfg["repeats"] = args.repeats
+    t_start = time.perf_counter()
+    result = {
+        "benchmark": "env",
+        "quick": bool(args.quick),
+        "split": cfg["split"],
+        "kitchens": list(cfg["kitchens"]),
+        "resolution": cfg["resolution"],
+        "feedback": "segmentation",
+        "teacher": 1.0,
+        "uncertainty_map": True,
+        "auto_reset": True,
+        "actions": "uniform random over the 7 actions",
+        "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "load_average_start": list(os.getloadavg()),
+    }
+    print(f"gtajax env benchmark ({'quick' if args.quick else 'full'}): {cfg['resolution']} px, "
+          f"segmentation feedback, Φ on, auto-reset; backend {jax.default_backend()}, "
+          f"GLIBC_TUNABLES={result['glibc_tunables'] or '(unset)'}", flush=True)
+
+    t0 = time.perf_counter()
+    env = make_env(cfg["split"], cfg["kitchens"], cfg["resolution"])
+    result["bank_build_s"] = time.perf_counter() - t0
+    result["num_kitchens"] = len(env.scenes)
+    result["bank_cache_mb"] = float(sum(s.cache_bytes for s in env.scenes) / 1e6)
+    print(f"bank: {len(env.scenes)} kitchens, {result['bank_cache_mb']:.0f} MB cache, "
+          f"{result['bank_build_s']:.1f} s", flush=True)
+
+    header = f"{'path':<28s} {'envs':>6s} {'steps/s (med)':>14s} {'steps/s (best)':>14s} {'compile s':>9s}"
+    print(header)
+    jax_rows = []
+    for b in cfg["batches"]:
+        r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"])
+        jax_rows.append(r)
+        print(_row("jax scan (Φ on)", r), flush=True)
+    result["jax"] = jax_rows
+
+    off_rows = []
+    for b in cfg["map_off_batches"]:
+        on = next(r for r in jax_rows if r["batch"] == b)
+        for variant in cfg["map_off_variants"]:
+            with _MapOff(variant == "map_off"):
+                r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"])
+            r["variant"] = variant
+            r["map_share_of_step"] = 1.0 - on["steps_per_s_median"] / r["steps_per_s_median"]
+            off_rows.append(r)
+            print(_row(f"jax scan ({variant})", r) + f"   map share {100 * r['map_share_of_step']:+.1f} %", flush=True)
+    result["map_off"] = off_rows
+
+    result["hires"] = None
+    if cfg["hires"]:
+        res_hi, b_hi = cfg["hires"]
+        t0 = time.perf_counter()
+        env_hi = make_env(cfg["split"], cfg["kitchens"], res_hi)
+        hb = time.perf_counter() - t0
+        r = time_jax(env_hi, b_hi, _scan_len(cfg, b_hi), cfg["repeats"])
+        r.update(resolution=res_hi, bank_build_s=hb)
+        result["hires"] = r
+        print(_row(f"jax scan (Φ on) {res_hi} px", r), flush=True)
+        del env_hi
+
+    gym_rows = []
+    for b in cfg["gym_batches"]:
+        r = time_gym(cfg, b, cfg["repeats"])
+        gym_rows.append(r)
+        print(_row("gym ObjectNavVectorEnv", r), flush=True)
+        if "skipped" in r:
+            break
+    result["gym"] = gym_rows
+
+    ref = time_reference(env, cfg)
+    result["reference"] = ref
+    print(f"{'numpy reference (1 by 1)':<28s} {ref['envs']:>6d} {ref['steps_per_s']:>14,.0f}", flush=True)
+    best = max(jax_rows, key=lambda r: r["steps_per_s_median"])
+    result["speedup_vs_reference"] = {
+        "best_jax_batch": best["batch"],
+        "best_jax_steps_per_s": best["steps_per_s_median"],
+        "reference_steps_per_s": ref["steps_per_s"],
+        "ratio": best["steps_per_s_median"] / ref["steps_per_s"],
+        "per_batch": {str(r["batch"]): r["steps_per_s_median"] / ref["steps_per_s"] for r in jax_rows},
+    }
+    gym_ok = [r for r in gym_rows if "skipped" not in r]
+    if gym_ok:
+        g = max(gym_ok, key=lambda r: r["steps_per_s_median"])
+        result["speedup_vs_reference"]["best_gym_ratio"] = g["steps_per_s_median"] / ref["steps_per_s"]
+    print(f"speed-up over the NumPy reference: {result['speedup_vs_reference']['ratio']:,.0f}× "
+          f"(jax scan, {best['batch']} envs)")
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result["load_average_end"] = list(os.getloadavg())
+    result["total_seconds"] = time.perf_counter() - t_start
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, out)
+    print(f"wrote {out} ({result['total_seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    if HUGETLB not in os.environ.get("GLIBC_TUNABLES", ""):
+        env = dict(os.environ)
+        env["GLIBC_TUNABLES"] = (env["GLIBC_TUNABLES"] + ":" + HUGETLB) if env.get("GLIBC_TUNABLES") else HUGETLB
+        os.execve(sys.executable, [sys.executable] + sys.argv, env)
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""Smoke test of benchmarks/bench_env.py: the quick mode runs and writes valid JSON.
+
+No timing assertions (the machine is shared); only the structure and sanity of the numbers.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_env.py"
+
+
+def _load_bench():
+    spec = importlib.util.spec_from_file_location("bench_env", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _positive(x):
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
+    bench = _load_bench()
+    out = tmp_path / "env.json"
+    assert bench.main(["--quick", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    cfg = bench.QUICK
+    assert r["benchmark"] == "env" and r["quick"] is True
+    assert r["feedback"] == "segmentation" and r["uncertainty_map"] is True and r["auto_reset"] is True
+    assert r["resolution"] == cfg["resolution"] and r["num_kitchens"] == len(cfg["kitchens"])
+    assert [row["batch"] for row in r["jax"]] == list(cfg["batches"])
+    for row in r["jax"] + r["map_off"] + ([r["hires"]] if r["hires"] else []):
+        assert _positive(row["steps_per_s_median"]) and row["steps_per_s_best"] >= row["steps_per_s_median"] * (1 - 1e-9)
+        assert row["scan_steps"] >= 1
+    assert {row["variant"] for row in r["map_off"]} == set(cfg["map_off_variants"])
+    assert {row["variant"] for row in r["map_off"]} <= {"phi_update_off", "map_off"}
+    for row in r["map_off"]:
+        assert math.isfinite(row["map_share_of_step"]) and row["map_share_of_step"] < 1
+    if cfg["hires"]:
+        assert r["hires"]["resolution"] == cfg["hires"][0] and r["hires"]["batch"] == cfg["hires"][1]
+    else:
+        assert r["hires"] is None
+    for row in r["gym"]:  # measured, or skipped with a reason when the adapter is absent
+        assert "skipped" in row or _positive(row["steps_per_s_median"])
+    assert _positive(r["reference"]["steps_per_s"]) and r["reference"]["steps"] > 0
+    sp = r["speedup_vs_reference"]
+    assert _positive(sp["ratio"]) and math.isclose(sp["ratio"], sp["best_jax_steps_per_s"] / sp["reference_steps_per_s"])
+    assert r["peak_rss_mb"] > 0 and r["bank_build_s"] > 0
+    printed = capsys.readouterr().out
+    assert "steps/s" in printed and "speed-up" in printed
