@@ -615,7 +615,7 @@ def log_episode_static(rec, prefix: str, scene, env, state) -> None:
             rr.Boxes3D(mins=lo[target:target + 1] - pad, sizes=hi[target:target + 1] - lo[target:target + 1] + 2 * pad,
                        colors=(255, 230, 0), radii=0.01, labels=[f"target: {CATEGORIES[target]}"]), static=True)
     slot = int(state.placement.slot[target])
-    sc = scene.cams[scene.success_cells[:, slot]]
+    sc = scene.cams[scene.success_by_category[target][:, slot]]
     if len(sc):
         rec.log(f"{prefix}/success_cells",
                 rr.Points3D(np.c_[sc[:, 0], np.full(len(sc), FLOOR_Y), sc[:, 2]], radii=0.05, colors=(80, 220, 80)),

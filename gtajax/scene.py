@@ -6,7 +6,8 @@
   pose within 1.0 m sees them, DESIGN.md §1);
 - the per-pose visibility bitmask ``in(obs_view, p)`` over ``P_s`` (DESIGN.md §2);
 - the geodesic shortest path from the start to the nearest cell from which success is possible,
-  per slot (SPL's ``l_i``, DESIGN.md §5);
+  per slot and target category (SPL's ``l_i``, DESIGN.md §5): success needs the camera within
+  1.0 m of the object's *centre*, which sits half the object's height above the slot;
 - the per-pose cache of the static render (depth and packed colour+class per pixel).
 """
 
@@ -25,7 +26,7 @@ from gtajax.render.camera import POSES_PER_CELL, check_resolution
 from gtajax.render.raycast import distance_table
 from gtajax.render.static import StaticTables, pose_rays, render_static_poses, static_tables
 from gtajax.render.visibility import SLOT_LIFT, SUCCESS_DISTANCE, slot_visibility
-from gtajax.world import navigation
+from gtajax.world import navigation, objects
 from gtajax.world.kitchen import Kitchen, load_kitchen
 from gtajax.world.materials import CLASS_ID
 from gtajax.world.spec import CAMERA_HEIGHT, CELL, KitchenError
@@ -38,8 +39,9 @@ class Scene:
     cams: np.ndarray  # float32 [N, 3] camera position per navigable cell
     slots: np.ndarray  # float32 [S, 3] P_s: (x, surface y, z)
     visible: np.ndarray  # bool [N·16, S] in(obs_view, p) per pose (cell·16 + yaw·4 + pitch)
-    success_cells: np.ndarray  # bool [N, S] cells from which the slot can be seen within 1.0 m
-    shortest: np.ndarray  # float32 [S] metres from the start to the nearest success cell
+    success_cells: np.ndarray  # bool [N, S] cells from which any category at the slot can succeed
+    success_by_category: np.ndarray  # bool [7, N, S] the same per target category
+    shortest: np.ndarray  # float32 [S, 7] metres from the start to the nearest success cell, per category
     static: StaticTables
     cache_depth: jax.Array | None  # float32 [N·16, P]
     cache_rgbc: jax.Array | None  # uint32 [N·16, P]
@@ -97,16 +99,20 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
     cand = kitchen.candidate_slots
     points = cand + np.array([0.0, SLOT_LIFT, 0.0], np.float32)
     vis = slot_visibility(st.table, vox.origin, vox.voxel, cams, points)  # [N, 16, S]
-    dist = np.linalg.norm(points[None, :, :] - cams[:, None, :], axis=-1)  # [N, S]
-    success = vis.any(axis=1) & (dist <= SUCCESS_DISTANCE)
-    keep = success.any(axis=0)
+    seen = vis.any(axis=1)  # [N, S]
+    lift = np.asarray(objects.SIZES[:, 1] / 2, np.float32)  # object centre above the surface
+    centres = cand[None, :, :] + np.stack([np.zeros(7), lift, np.zeros(7)], 1)[:, None, :].astype(np.float32)
+    dist = np.linalg.norm(centres[:, None, :, :] - cams[None, :, None, :], axis=-1)  # [7, N, S]
+    by_cat = seen[None] & (dist <= SUCCESS_DISTANCE)
+    # P_s: slots where every category can succeed (all seven are placed every episode)
+    keep = by_cat.any(axis=1).all(axis=0)
     if not keep.any():
         raise KitchenError(f"kitchen {kitchen.spec.source}: no slot is reachable (success impossible everywhere)")
-    cand, vis, success = cand[keep], vis[:, :, keep], success[:, keep]
+    cand, vis, by_cat = cand[keep], vis[:, :, keep], by_cat[:, :, keep]
 
     bfs = navigation.bfs_distances(kitchen.navigable, tuple(kitchen.cells[kitchen.start_cell]))
     cell_d = bfs[kitchen.cells[:, 0], kitchen.cells[:, 1]].astype(np.float64)  # [N]
-    shortest = np.where(success, cell_d[:, None], np.inf).min(axis=0) * CELL
+    shortest = (np.where(by_cat, cell_d[None, :, None], np.inf).min(axis=1) * CELL).T  # [S, 7]
 
     cache_depth = cache_rgbc = None
     if cache:
@@ -118,7 +124,8 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
         cams=cams,
         slots=cand,
         visible=vis.reshape(-1, vis.shape[-1]),
-        success_cells=success,
+        success_cells=by_cat.any(axis=0),
+        success_by_category=by_cat,
         shortest=shortest.astype(np.float32),
         static=st,
         cache_depth=cache_depth,

@@ -428,7 +428,7 @@ class ReferenceEnv:
             "ask_insignificant": insignificant,
         }
         if done:
-            shortest = float(sc.shortest[p_hat])
+            shortest = float(sc.shortest[p_hat, s.target])
             if success:
                 longest = max(st.distance, shortest)
                 spl = shortest / longest if longest > 0 else 1.0

@@ -932,8 +932,9 @@ def _bfs(nav, start):
 
 
 def test_bank_shortest_paths_equal_bfs(env_scenes, env_params):
-    """l_i: geodesic distance from the start to the nearest cell from which the slot is seen
-    (``in(view, p)`` at some yaw/pitch) within 1.0 m of the camera (slot point = surface + lift)."""
+    """l_i per target category: geodesic distance from the start to the nearest cell from which the
+    slot is seen (``in(view, p)`` at some yaw/pitch) with the camera within 1.0 m of the object's
+    centre (half the category's height above the surface)."""
     bank_short = np.asarray(env_params.bank.shortest)
     for k, sc in enumerate(env_scenes):
         kit = sc.kitchen
@@ -941,13 +942,14 @@ def test_bank_shortest_paths_equal_bfs(env_scenes, env_params):
         cd = dist[kit.cells[:, 0], kit.cells[:, 1]]
         assert (cd >= 0).all()
         seen = sc.visible.reshape(len(sc.cams), 16, -1).any(axis=1)  # [C, S]
-        pts = sc.slots + np.array([0.0, SLOT_LIFT, 0.0], np.float32)
-        near = np.linalg.norm(sc.cams[:, None, :] - pts[None], axis=-1) <= 1.0
-        ok = seen & near
-        assert ok.any(axis=0).all()  # every slot of P_s allows success
-        want = np.array([cd[ok[:, s]].min() for s in range(len(sc.slots))]) * 0.25
-        assert np.allclose(bank_short[k, : len(sc.slots)], want)
-        assert np.allclose(sc.shortest, want)
+        for c in range(len(objects.CATEGORIES)):
+            pts = sc.slots + np.array([0.0, objects.SIZES[c][1] / 2, 0.0], np.float32)
+            near = np.linalg.norm(sc.cams[:, None, :] - pts[None], axis=-1) <= 1.0
+            ok = seen & near
+            assert ok.any(axis=0).all()  # every slot of P_s allows success for every category
+            want = np.array([cd[ok[:, s]].min() for s in range(len(sc.slots))]) * 0.25
+            assert np.allclose(bank_short[k, : len(sc.slots), c], want)
+            assert np.allclose(sc.shortest[:, c], want)
 
 
 def _oracle_actions(ref, s):
@@ -1012,7 +1014,7 @@ def test_spl_oracle_gets_one(seg, env_params, reset_big, refs, env_scenes, offse
     for i in range(K):
         s = ref.from_jax(state, i, offsets)
         acts, length = _oracle_actions(ref, s)
-        plans.append((acts, length, float(env_scenes[s.kitchen].shortest[s.slot[s.target]])))
+        plans.append((acts, length, float(env_scenes[s.kitchen].shortest[s.slot[s.target], s.target])))
     # envs K..2K-1 replay the oracle of env i−K but turn around (the target leaves the 90° view)
     # before the Stop: a failure
     short = [plans[i][0][:-1] + [ROTATE_RIGHT, ROTATE_RIGHT, STOP] for i in range(K)]
@@ -1039,9 +1041,6 @@ def test_spl_oracle_gets_one(seg, env_params, reset_big, refs, env_scenes, offse
         assert out[m][4]["episode"]["distance"][j] == pytest.approx(length)
 
 
-@pytest.mark.xfail(strict=True, reason="gtajax/scene.py keeps P_s and computes l_i with the slot point 4 cm above the "
-                   "surface, while success measures the distance to each object's centre (h/2 above it: 2 cm for "
-                   "the DishSponge, 10 cm for the SoapBottle)")
 def test_success_possible_and_shortest_path_per_category(env_scenes):
     """DESIGN.md §1/§5 per target category: every slot of P_s has a cell that sees it within 1.0 m
     of the *object's centre*, and l_i is the BFS distance to the nearest such cell (cheap proxy:
@@ -1056,8 +1055,8 @@ def test_success_possible_and_shortest_path_per_category(env_scenes):
             centre = sc.slots + np.array([0.0, objects.SIZES[c][1] / 2, 0.0], np.float32)
             ok = seen & (np.linalg.norm(sc.cams[:, None, :] - centre[None], axis=-1) <= 1.0)
             l_c = np.where(ok, cd[:, None], np.inf).min(axis=0) * 0.25
-            for s in np.nonzero(~np.isclose(l_c, sc.shortest))[0]:
-                problems.append(f"{sc.name} {name} slot {s}: l_i {sc.shortest[s]} m, shortest to success {l_c[s]} m")
+            for s in np.nonzero(~np.isclose(l_c, sc.shortest[:, c]))[0]:
+                problems.append(f"{sc.name} {name} slot {s}: l_i {sc.shortest[s, c]} m, shortest to success {l_c[s]} m")
     assert problems == []
 
 

@@ -13,6 +13,8 @@ import zlib
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from gtajax.world.objects import SIZES
 import pytest
 
 import reference as ref
@@ -190,13 +192,16 @@ def test_slots_on_receptacle_tops_and_reachable(nocache_scenes, name):
         assert below > 0 and vox.materials[below - 1].receptacle, \
             f"{name} slot {n} {(x, y, z)}: below is {vox.materials[below - 1].name if below else 'empty'}"
         assert above == 0, f"{name} slot {n} {(x, y, z)}: above is {vox.materials[above - 1].name}"
-    # reachable: some navigable cell sees it within 1.0 m
-    assert s.success_cells.shape == (len(s.cams), len(s.slots))
-    assert s.success_cells.any(axis=0).all(), f"{name}: unreachable slots {np.nonzero(~s.success_cells.any(0))[0]}"
-    pts = s.slots + np.array([0, ref.SLOT_LIFT, 0], np.float32)
-    dist = np.linalg.norm(pts[None] - s.cams[:, None], axis=-1)
-    assert (dist[s.success_cells] <= 1.0 + 1e-6).all()
-    assert (s.visible.reshape(len(s.cams), 16, -1).any(1)[s.success_cells]).all()
+    # reachable: for every category, some navigable cell sees the slot within 1.0 m of the
+    # object's centre (half its height above the surface)
+    assert s.success_by_category.shape == (7, len(s.cams), len(s.slots))
+    assert s.success_by_category.any(axis=1).all(), f"{name}: unreachable (category, slot) pairs"
+    assert (s.success_cells == s.success_by_category.any(axis=0)).all()
+    centres = s.slots[None] + np.stack([np.zeros(7), SIZES[:, 1] / 2, np.zeros(7)], 1)[:, None, :]
+    dist = np.linalg.norm(centres[:, None] - s.cams[None, :, None], axis=-1)  # [7, N, S]
+    assert (dist[s.success_by_category] <= 1.0 + 1e-6).all()
+    seen = s.visible.reshape(len(s.cams), 16, -1).any(1)
+    assert (np.broadcast_to(seen, s.success_by_category.shape)[s.success_by_category]).all()
 
 
 @pytest.mark.parametrize("name", _all_scenes_no_cache())
@@ -224,12 +229,13 @@ def test_slot_visibility_matches_reference(nocache_scenes, name):
     bad = ok & (got != want)
     assert not bad.any(), f"{name}: visibility differs at (cell, pose, slot) {[(int(cells[a]), b, c) for a, b, c in np.argwhere(bad)[:5]]}"
     assert want.any(), "the sample saw no slot at all"
-    # success cells: seen from the cell and within 1.0 m (the reference's own verdict)
-    pts = s.slots.astype(np.float64) + np.array([0, ref.SLOT_LIFT, 0])
-    near = np.linalg.norm(pts[None] - cams[:, None], axis=-1) <= 1.0
-    ok_c = ~amb.any(axis=1) & (np.abs(np.linalg.norm(pts[None] - cams[:, None], axis=-1) - 1.0) > 1e-5)
-    succ = want.any(axis=1) & near
-    assert not (ok_c & (s.success_cells[cells] != succ)).any()
+    # success cells per category: seen from the cell and the object's centre within 1.0 m
+    for c in range(7):
+        pts = s.slots.astype(np.float64) + np.array([0, SIZES[c, 1] / 2, 0])
+        dist = np.linalg.norm(pts[None] - cams[:, None], axis=-1)
+        ok_c = ~amb.any(axis=1) & (np.abs(dist - 1.0) > 1e-5)
+        succ = want.any(axis=1) & (dist <= 1.0)
+        assert not (ok_c & (s.success_by_category[c][cells] != succ)).any(), f"{name}: category {c}"
 
 
 def test_apple_one_metre_ahead_shows_up(synthetic_scene_32):

@@ -31,7 +31,7 @@ class Bank(NamedTuple):
     slot_mask: jax.Array  # bool [K, S_max]
     num_slots: jax.Array  # int32 [K]
     visible: jax.Array  # bool [T_poses, S_max]
-    shortest: jax.Array  # float32 [K, S_max] metres (SPL's l_i per target slot)
+    shortest: jax.Array  # float32 [K, S_max, 7] metres (SPL's l_i per target slot and category)
 
 
 def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
@@ -46,7 +46,7 @@ def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
     k = len(scenes)
     slots = np.zeros((k, s_max, 3), np.float32)
     mask = np.zeros((k, s_max), bool)
-    shortest = np.zeros((k, s_max), np.float32)
+    shortest = np.zeros((k, s_max, NUM_CATEGORIES), np.float32)
     vis = []
     for i, s in enumerate(scenes):
         n = len(s.slots)

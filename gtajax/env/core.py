@@ -318,7 +318,7 @@ class ObjectNavEnv:
         done = terminated | truncated
         reward = jnp.where(success, cfg.success_reward, 0.0) - cfg.step_penalty
 
-        shortest = b.shortest[state.kitchen, state.placement.slot[state.target]]
+        shortest = b.shortest[state.kitchen, state.placement.slot[state.target], state.target]
         spl = jnp.where(success, jnp.where(jnp.maximum(stats.distance, shortest) > 0,
                                            shortest / jnp.maximum(jnp.maximum(stats.distance, shortest), 1e-9), 1.0), 0.0)
         episode = {
