@@ -17,6 +17,9 @@ key                  dtype / shape           meaning
                                              ``reset == 1``.
 ``feedback_scalar``  float32 ``[B]``         binary feedback -1/0/1 (``use_feedback_scalar``)
 ``feedback_embedding`` float32 ``[B,384]``   language feedback (``use_feedback_embedding``)
+``pixels``           uint32 ``[B,H,W]``      alternative to rgb/depth/mask: packed frames
+                                             (``gtajax.render.packed``), see ``encode_pixels``
+``mask_gate``        bool ``[B]``            with ``pixels``: mask = target bit & gate
 ==================== ======================= ================================================
 
 Deviation (DESIGN.md §6): the paper used frozen ImageNet ResNet-18 encoders; no weights can
@@ -202,9 +205,57 @@ def _prev_action_onehot(cfg: PolicyConfig, prev_action, reset):
     return jax.nn.one_hot(a, cfg.num_actions + 1, dtype=F32)
 
 
+def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
+    """:func:`encode_image` straight from packed frames (``gtajax.render.packed``): ``pixels
+    [N,H,W] uint32`` (RGB565 | depth mm | target bit), ``mask_gate [N] bool`` (the mask channel
+    is ``target bit & mask_gate``; required when ``cfg.use_mask``).
+
+    Equal to ``encode_image(unpack_rgb(px), unpack_depth(px), unpack_mask(px) & gate)`` up to
+    float summation order, but faster: one ``space_to_depth`` of the 4-byte pixels, the channels
+    decoded in patch layout and fused into ONE first-layer matmul (K = k*k*channels) instead of
+    a uint8 transpose, a float transpose per modality and one skinny matmul per modality.
+    """
+    n = pixels.shape[0]
+    k0 = cfg.encoder_patches[0]
+    kk = k0 * k0
+    p0 = enc["conv0"]
+    c0 = p0["b"].shape[0]
+    x = space_to_depth(jnp.asarray(pixels, jnp.uint32)[..., None], k0)  # [N, h, w, kk]
+    r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
+    chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
+             ((b << 3) | (b >> 2)).astype(F32),
+             normalise_depth(((x >> 16) & 32767).astype(F32) * (1.0 / 1000.0))]
+    w_rgb = p0["w_rgb"].reshape(kk, 3, c0) * (1.0 / 255.0)
+    ws = [w_rgb[:, 0], w_rgb[:, 1], w_rgb[:, 2], p0["w_depth"]]
+    if cfg.use_mask:
+        if mask_gate is None:
+            raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
+        gate = jnp.asarray(mask_gate, jnp.bool_)[:, None, None, None]
+        chans.append(((x >> 31) == 1).__and__(gate).astype(F32))
+        ws.append(p0["w_mask"])
+    bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
+    h = relu(jnp.concatenate(chans, axis=-1) @ jnp.concatenate(ws, axis=0) + bias)
+    for i, k in enumerate(cfg.encoder_patches[1:], start=1):
+        p = enc[f"conv{i}"]
+        h = relu(space_to_depth(h, k) @ p["w"] + p["b"])
+    h = h.reshape(n, -1)
+    if cfg.encoder_dense:
+        h = relu(dense_apply(enc["dense"], h))
+    return h
+
+
+def _encode_obs(params, cfg: PolicyConfig, obs):
+    if "pixels" in obs and "rgb" not in obs:
+        return encode_pixels(params["encoder"], cfg, obs["pixels"], obs.get("mask_gate"))
+    return encode_image(params["encoder"], cfg, obs["rgb"], obs["depth"], obs.get("mask"))
+
+
 def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
-    """Everything before the GRU, for a flat batch ``[N, ...]`` -> ``[N, gru_input_size]``."""
-    feats = [encode_image(params["encoder"], cfg, obs["rgb"], obs["depth"], obs.get("mask")),
+    """Everything before the GRU, for a flat batch ``[N, ...]`` -> ``[N, gru_input_size]``.
+
+    The image comes from ``rgb``/``depth``/``mask`` or, when ``rgb`` is absent, from packed
+    ``pixels`` (+ ``mask_gate``), see :func:`encode_pixels`."""
+    feats = [_encode_obs(params, cfg, obs),
              relu(dense_apply(params["target"], obs["target_embedding"].astype(F32))),
              jnp.asarray(obs["teacher_present"], F32)[:, None],
              _prev_action_onehot(cfg, obs["prev_action"], reset)]

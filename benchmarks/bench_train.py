@@ -1,0 +1,208 @@
+"""End-to-end training throughput of gtajax.learn.trainer (env steps/s of whole PPO updates).
+
+For each (resolution, num_envs) it builds the trainer, compiles the fused update (timed apart),
+then times ``--updates`` updates and splits one update's time into
+
+- env      : a rollout of random actions (the env alone, same batch, same devices);
+- forward  : rollout with the policy minus the env-only rollout (policy forward + sampling);
+- learn    : GAE + the epochs of minibatch forward+backward+Adam (``Trainer.learn``).
+
+and projects the wall time of ``total_steps`` (default 10M) env steps. Peak memory is the
+process's max RSS (``resource.getrusage``). JSON -> benchmarks/results/train.json.
+
+    python benchmarks/bench_train.py                    # the default grid, 2 host devices
+    python benchmarks/bench_train.py --quick            # one tiny config (smoke test)
+    python benchmarks/bench_train.py --envs 1024 2048 --resolutions 32 --curriculum semi25
+
+The process re-execs itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` and
+``--xla_force_host_platform_device_count=<--devices>`` (as ``python -m gtajax.train`` does).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "train.json"
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one tiny config (16 px, 16 envs)")
+    ap.add_argument("--curriculum", default="semi25")
+    ap.add_argument("--envs", type=int, nargs="+", default=[512, 1024, 2048])
+    ap.add_argument("--resolutions", type=int, nargs="+", default=[32])
+    ap.add_argument("--num-steps", type=int, default=32)
+    ap.add_argument("--minibatch", type=int, default=0,
+                    help="samples per minibatch (0 = use --num-minibatches)")
+    ap.add_argument("--num-minibatches", type=int, default=4)
+    ap.add_argument("--updates", type=int, default=3, help="timed updates per config")
+    ap.add_argument("--devices", type=int, default=0, help="host devices (0 = one per core)")
+    ap.add_argument("--kitchens", nargs="*", default=None, help="override the split's kitchens")
+    ap.add_argument("--total-steps", type=int, default=10_000_000, help="for the projection")
+    ap.add_argument("--set", nargs="*", default=[], help="extra train config key=value")
+    ap.add_argument("--out", default=str(DEFAULT_OUT))
+    return ap.parse_args(argv)
+
+
+def reexec(args, argv):
+    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
+        return
+    env = dict(os.environ, GTAJAX_NO_REEXEC="1")
+    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
+    n = args.devices or os.cpu_count() or 1
+    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
+
+
+def peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_one(args, resolution, num_envs):
+    import jax
+    from jax.sharding import PartitionSpec as P
+
+    from gtajax.learn import trainer as T
+    from gtajax.learn.policy import num_params
+    from gtajax.train import parse_config
+
+    M = max(1, (num_envs * args.num_steps) // args.minibatch) if args.minibatch else args.num_minibatches
+    dl = [f"curriculum={args.curriculum}", f"num_envs={num_envs}", f"num_steps={args.num_steps}",
+          f"num_minibatches={M}", f"resolution={resolution}", f"total_steps={args.total_steps}", "out=/dev/null"]
+    if args.kitchens:
+        dl.append("kitchens=[" + ",".join(args.kitchens) + "]")
+    dl += list(args.set)
+    cfg = parse_config(dl)
+    t0 = time.perf_counter()
+    tr = T.make_train(cfg)
+    state = tr.init(jax.random.PRNGKey(0))
+    jax.block_until_ready(state)
+    build_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    upd = tr.update.lower(state, tr.env_params).compile()
+    compile_s = time.perf_counter() - t0
+    state, m = upd(state, tr.env_params)  # warm-up (page faults of fresh buffers)
+    jax.block_until_ready(state)
+    times = []
+    cpu0 = os.times()
+    for _ in range(args.updates):
+        t0 = time.perf_counter()
+        state, m = upd(state, tr.env_params)
+        jax.block_until_ready(m)
+        times.append(time.perf_counter() - t0)
+    cpu1 = os.times()
+    cpu_per_update = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / args.updates
+    t_update = float(sorted(times)[len(times) // 2])
+
+    # ---- split: rollout (env + forward), learn, env alone
+    roll = tr.rollout.lower(state, tr.env_params).compile()
+    st2, traj, _ = roll(state, tr.env_params)
+    jax.block_until_ready(traj)
+    learn = tr.learn.lower(st2, traj, tr.env_params).compile()
+
+    def timed(f, *a):
+        out = f(*a)
+        jax.block_until_ready(out)
+        ts = []
+        for _ in range(max(2, args.updates - 1)):
+            t0 = time.perf_counter()
+            out = f(*a)
+            jax.block_until_ready(out)
+            ts.append(time.perf_counter() - t0)
+        return float(sorted(ts)[len(ts) // 2])
+
+    t_roll = timed(roll, state, tr.env_params)
+    t_learn = timed(learn, st2, traj, tr.env_params)
+    del traj, st2
+
+    env, B, Tn, A = tr.env, cfg.num_envs, cfg.num_steps, tr.env.num_actions
+    Bl = B // tr.num_devices
+
+    def env_only_local(env_state, eparams, key):
+        d = jax.lax.axis_index(T.AXIS)
+
+        def step(es, k):
+            k1, k2 = jax.random.split(k)
+            a = jax.lax.dynamic_slice_in_dim(jax.random.randint(k1, (B,), 0, A), d * Bl, Bl)
+            ks = jax.lax.dynamic_slice_in_dim(jax.random.split(k2, B), d * Bl, Bl)
+            o, es, r, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(ks, es, a, eparams)
+            return es, (o["pixels"][:, 0, 0], done)
+
+        es, out = jax.lax.scan(step, env_state, jax.random.split(key, Tn))
+        return es, out
+
+    env_only = jax.jit(jax.shard_map(env_only_local, mesh=tr.mesh, in_specs=(P(T.AXIS), P(), P()),
+                                     out_specs=(P(T.AXIS), P(None, T.AXIS)), check_vma=False))
+    t_env = timed(env_only, state.env_state, tr.env_params, jax.random.PRNGKey(1))
+
+    steps = tr.steps_per_update
+    sps = steps / t_update
+    return {
+        "curriculum": cfg.curriculum, "resolution": resolution, "num_envs": num_envs,
+        "num_steps": cfg.num_steps, "num_minibatches": M, "minibatch_samples": steps // M,
+        "update_epochs": cfg.update_epochs, "devices": tr.num_devices,
+        "kitchens": len(tr.env.scenes), "num_params": num_params(state.params),
+        "policy": {"encoder": list(cfg.encoder), "encoder_dense": cfg.encoder_dense, "gru": cfg.gru_size,
+                   "backbone": list(cfg.backbone)},
+        "build_s": build_s, "compile_s": compile_s, "update_s": t_update, "steps_per_update": steps,
+        "sps": sps, "rollout_s": t_roll, "learn_s": t_learn, "env_s": t_env,
+        "split": {"env": t_env / t_update, "forward": max(t_roll - t_env, 0.0) / t_update,
+                  "learn": t_learn / t_update},
+        "updates_in_total": args.total_steps // steps,
+        "projected_total_min": (args.total_steps // steps) * t_update / 60.0,
+        # the machine is shared: CPU seconds per update / cores = the wall time on an idle machine
+        # if the work spread perfectly over the cores (an optimistic bound)
+        "cpu_s_per_update": cpu_per_update,
+        "projected_total_min_idle": (args.total_steps // steps) * cpu_per_update / (os.cpu_count() or 1) / 60.0,
+        "load_avg": os.getloadavg()[0],
+        "peak_rss_mb": peak_rss_mb(),
+        "sr_last": float(m["success"] / max(float(m["episodes"]), 1.0)),
+    }
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse(argv)
+    if args.quick:
+        args.envs, args.resolutions, args.num_steps, args.updates = [16], [16], 8, 2
+        args.kitchens = args.kitchens or ["kitchen_06"]
+        args.num_minibatches, args.minibatch = 2, 0
+        args.total_steps = 10_000_000
+    import jax
+
+    results = []
+    print(f"{'res':>4} {'envs':>6} {'mb':>3} {'dev':>3} {'compile s':>9} {'update s':>9} {'steps/s':>9} "
+          f"{'env%':>5} {'fwd%':>5} {'learn%':>6} {'10M min':>8} {'idle min':>8} {'load':>5} {'RSS MB':>7}")
+    for res in args.resolutions:
+        for n in args.envs:
+            r = bench_one(args, res, n)
+            results.append(r)
+            s = r["split"]
+            print(f"{res:>4} {n:>6} {r['num_minibatches']:>3} {r['devices']:>3} {r['compile_s']:>9.1f} "
+                  f"{r['update_s']:>9.3f} {r['sps']:>9,.0f} {100 * s['env']:>5.0f} {100 * s['forward']:>5.0f} "
+                  f"{100 * s['learn']:>6.0f} {r['projected_total_min']:>8.1f} {r['projected_total_min_idle']:>8.1f} "
+                  f"{r['load_avg']:>5.1f} {r['peak_rss_mb']:>7.0f}", flush=True)
+    doc = {"benchmark": "train", "quick": args.quick, "jax": jax.__version__, "machine": platform.machine(),
+           "cpus": os.cpu_count(), "devices": [str(d) for d in jax.devices()],
+           "glibc_tunables": os.environ.get("GLIBC_TUNABLES"), "total_steps": args.total_steps,
+           "results": results}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    _args = parse(sys.argv[1:])
+    reexec(_args, sys.argv[1:])
+    sys.exit(main())
