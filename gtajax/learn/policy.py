@@ -187,6 +187,11 @@ def encode_image(enc, cfg: PolicyConfig, rgb, depth, mask=None):
             raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask'")
         h = h + space_to_depth(jnp.asarray(mask, F32)[..., None], k0) @ p0["w_mask"]
     h = relu(h + bias)
+    return _encoder_tail(enc, cfg, h, n)
+
+
+def _encoder_tail(enc, cfg: PolicyConfig, h, n):
+    """The conv layers after the first (2×2 merges …), flatten, optional dense."""
     for i, k in enumerate(cfg.encoder_patches[1:], start=1):
         p = enc[f"conv{i}"]
         h = relu(space_to_depth(h, k) @ p["w"] + p["b"])
@@ -235,13 +240,7 @@ def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
         ws.append(p0["w_mask"])
     bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
     h = relu(jnp.concatenate(chans, axis=-1) @ jnp.concatenate(ws, axis=0) + bias)
-    for i, k in enumerate(cfg.encoder_patches[1:], start=1):
-        p = enc[f"conv{i}"]
-        h = relu(space_to_depth(h, k) @ p["w"] + p["b"])
-    h = h.reshape(n, -1)
-    if cfg.encoder_dense:
-        h = relu(dense_apply(enc["dense"], h))
-    return h
+    return _encoder_tail(enc, cfg, h, n)
 
 
 def _encode_obs(params, cfg: PolicyConfig, obs):
