@@ -27,6 +27,7 @@ quiet      no progress bar
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -126,23 +127,19 @@ def load_run_policy(run_dir) -> LoadedPolicy:
     return LoadedPolicy(str(run_dir))
 
 
-def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
-                   feedback: str | None = None, greedy: bool = False, seed: int = 0, chunk: int = 50,
-                   progress=None) -> dict:
-    """Evaluate on one split: ``episodes`` per (kitchen, object); returns metrics and the records."""
+@functools.lru_cache(maxsize=16)
+def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int):
+    """Env, per-env parameters and the compiled start/advance functions of one evaluation shape
+    (cached: repeated evaluations of the same split reuse the compiled code)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from gtajax import metrics as M
-    from gtajax.env.core import EnvConfig, EnvParams, ObjectNavEnv
+    from gtajax.env.core import EnvParams, ObjectNavEnv
     from gtajax.learn import trainer as T
-    from gtajax.learn.policy import apply_policy, initial_hidden
+    from gtajax.learn.policy import apply_policy
 
-    env = ObjectNavEnv(EnvConfig(split=split, feedback=feedback or ecfg.feedback, teacher=1.0 if teacher_present else 0.0,
-                                 resolution=ecfg.resolution, scenes=ecfg.scenes, max_steps=ecfg.max_steps,
-                                 gamma=float(gamma), kitchens=() if split != ecfg.split else ecfg.kitchens,
-                                 categories=() if split != ecfg.split else ecfg.categories))
+    env = ObjectNavEnv(env_cfg)
     ep = env.default_params()
     nk, nc = int(ep.kitchens.shape[0]), int(ep.categories.shape[0])
     # one env per episode: kitchen-major, then object, then repetition
@@ -153,13 +150,14 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
     axes = EnvParams(bank=None, kitchens=0, categories=0, teacher=None, embeddings=None)
     reset = jax.vmap(env.reset, in_axes=(0, axes))
     step = jax.vmap(env.step, in_axes=(0, 0, 0, axes))
-    feedback_mode = env.config.feedback
-    max_steps = env.config.max_steps
+    feedback_mode = env_cfg.feedback
 
     @jax.jit
     def start(key, per_env):
         obs, st = reset(jax.random.split(key, b), per_env)
-        return st, T.compact_obs(obs, feedback_mode)
+        rec = jax.eval_shape(lambda: step(jax.random.split(key, b), st, jnp.zeros((b,), jnp.int32), per_env)[4])
+        rec = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), rec["episode"])
+        return st, T.compact_obs(obs, feedback_mode), rec
 
     @jax.jit
     def advance(carry, key, params, per_env):
@@ -177,13 +175,31 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
         carry, _ = jax.lax.scan(body, carry, jax.random.split(key, chunk))
         return carry
 
+    return env, per_env, start, advance, b
+
+
+def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
+                   feedback: str | None = None, greedy: bool = False, seed: int = 0, chunk: int = 50,
+                   progress=None) -> dict:
+    """Evaluate on one split: ``episodes`` per (kitchen, object); returns metrics and the records."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gtajax import metrics as M
+    from gtajax.env.core import EnvConfig
+    from gtajax.learn.policy import initial_hidden
+
+    same = split == ecfg.split
+    env_cfg = EnvConfig(split=split, feedback=feedback or ecfg.feedback, teacher=1.0 if teacher_present else 0.0,
+                        resolution=ecfg.resolution, scenes=ecfg.scenes, max_steps=ecfg.max_steps, gamma=float(gamma),
+                        kitchens=ecfg.kitchens if same else (), categories=ecfg.categories if same else ())
+    env, per_env, start, advance, b = _evaluator(env_cfg, pcfg, int(episodes), bool(greedy), int(chunk))
     key = jax.random.PRNGKey(seed)
     k0, key = jax.random.split(key)
-    st, cobs = start(k0, per_env)
-    rec0 = jax.eval_shape(lambda: step(jax.random.split(k0, b), st, jnp.zeros((b,), jnp.int32), per_env)[4]["episode"])
-    rec0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), rec0)
+    st, cobs, rec0 = start(k0, per_env)
     carry = (st, cobs, initial_hidden(pcfg, b), jnp.ones((b,), jnp.float32), jnp.zeros((b,), bool), rec0)
-    n_chunks = -(-max_steps // chunk)
+    n_chunks = -(-env_cfg.max_steps // chunk)
     for i in range(n_chunks):
         carry = advance(carry, jax.random.fold_in(key, i), params, per_env)
         if progress is not None:
@@ -192,7 +208,7 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
             break
     done_once, rec = carry[4], carry[5]
     if not bool(jnp.all(done_once)):
-        raise RuntimeError("some evaluation episodes did not end within max_steps chunks")
+        raise RuntimeError("some evaluation episodes did not end within max_steps")
     out = M.aggregate(rec, done_once)
     metrics = {k: float(v) for k, v in out.items() if k != "sums"}
     records = {k: np.asarray(v).tolist() for k, v in rec.items()}
@@ -235,6 +251,8 @@ def format_tables(results: list[dict]) -> str:
 
 
 def run(a: dict) -> dict:
+    if a["episodes"] <= 0:
+        raise UserError(f"episodes must be a positive integer, got {a['episodes']}")
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
     splits = ALL_SPLITS if a["splits"] == "all" else tuple(s.strip() for s in a["splits"].split(","))
     from gtajax.env.splits import check_split
@@ -245,8 +263,6 @@ def run(a: dict) -> dict:
         raise UserError(str(e)) from None
     if a["teacher"] not in ("present", "absent", "both"):
         raise UserError(f"teacher={a['teacher']!r}; allowed: present, absent, both")
-    if a["episodes"] <= 0:
-        raise UserError(f"episodes must be a positive integer, got {a['episodes']}")
     if ecfg.feedback == "none":
         if a["teacher"] == "present":
             raise UserError(f"run {a['run']!r} is a Baseline (no Ask action): it cannot be evaluated with a teacher")

@@ -1,0 +1,144 @@
+"""The evaluation tool and the table writer, end to end on tiny runs (issue 6).
+
+Tiny runs are trained once per module (subprocess, 16 px, one small kitchen); the evaluation is
+checked for determinism, for its aggregates against an independent NumPy computation over the
+episode records, and for its one-line errors.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ENV = dict(os.environ, GTAJAX_NO_REEXEC="1")
+TINY = ["num_envs=8", "num_steps=8", "resolution=16", "kitchens=[kitchen_06]", "total_steps=512", "quiet=true",
+        "max_episode_steps=40"]
+
+
+def _train(out, curriculum):
+    r = subprocess.run([sys.executable, "-m", "gtajax.train", f"curriculum={curriculum}", f"out={out}", *TINY],
+                       env=ENV, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    fb, bl = str(root / "feedback"), str(root / "baseline")
+    _train(fb, "feedback")
+    _train(bl, "baseline")
+    return {"feedback": fb, "baseline": bl}
+
+
+@pytest.fixture(scope="module")
+def loaded(runs):
+    from gtajax.evaluate import load_run
+
+    return load_run(runs["feedback"])
+
+
+def _eval(loaded, teacher, seed=0, episodes=3):
+    from gtajax.evaluate import evaluate_split
+
+    cfg, params, pcfg, ecfg, _ = loaded
+    return evaluate_split(cfg, params, pcfg, ecfg, "both_seen", teacher, episodes, gamma=0.5, seed=seed, chunk=20)
+
+
+def _independent(records):
+    """The paper's numbers from raw records, written out here in NumPy."""
+    r = {k: np.asarray(v, np.float64) for k, v in records.items()}
+    n = len(r["success"])
+    asks = r["asks"].sum()
+    return {
+        "sr": r["success"].mean(), "spl": r["spl"].mean(), "ask_pct": 100 * asks / r["length"].sum(),
+        "consecutive_pct": 100 * r["consecutive_asks"].sum() / asks if asks else np.nan,
+        "vapid_pct": 100 * r["vapid_asks"].sum() / asks if asks else np.nan,
+        "insignificant_pct": 100 * r["insignificant_asks"].sum() / asks if asks else np.nan,
+        "nav_dlambda": r["nav_dlambda"].sum() / r["nav_actions"].sum(),
+        "ask_dlambda": r["ask_dlambda"].sum() / asks if asks else np.nan,
+        "episodes": n,
+    }
+
+
+def test_evaluation_fields_and_aggregates(loaded):
+    res = _eval(loaded, True)
+    kitchens, cats = 1, 5
+    assert res["episodes"] == kitchens * cats * 3
+    rec = res["records"]
+    # one episode per env, each (kitchen, object) pair exactly `episodes` times
+    assert sorted(np.bincount(rec["target"], minlength=5).tolist()) == [3] * 5
+    assert all(t for t in rec["teacher"])
+    want = _independent(rec)
+    for k, v in want.items():
+        got = res["metrics"][k]
+        assert (np.isnan(v) and np.isnan(got)) or got == pytest.approx(v, rel=1e-5, abs=1e-6), k
+    for k in ("sr", "spl", "ask_pct", "consecutive_pct", "vapid_pct", "insignificant_pct", "nav_dlambda",
+              "ask_dlambda", "all_dlambda", "mean_length"):
+        assert k in res["metrics"]
+    assert 0 <= res["metrics"]["spl"] <= res["metrics"]["sr"] <= 1
+
+
+def test_evaluation_is_deterministic(loaded):
+    a, b = _eval(loaded, False, seed=3), _eval(loaded, False, seed=3)
+    assert a["records"] == b["records"]
+    assert not any(a["records"]["teacher"])
+
+
+def test_table_writer_matches_records(loaded, tmp_path):
+    from experiments import tables
+
+    reports = []
+    for seed in (0, 1):
+        results = [_eval(loaded, tp, seed=seed) for tp in (True, False)]
+        # the table covers four splits; both_seen's results stand in for all of them
+        reports.append({"results": [dict(r, split=s) for r in results for s in tables.SPLITS], "gamma": 0.5})
+    a = dict(tables.DEFAULTS, seeds=2)
+    lines, data = tables.table1(a, {"feedback": reports}, "cmd")
+    for tp, key in ((True, "present/feedback"), (False, "absent/feedback")):
+        per_seed = [_independent(next(r for r in rep["results"] if r["teacher_present"] == tp)["records"])["sr"]
+                    for rep in reports]
+        cell = data[key]["sr/both_seen"]
+        assert cell["mean"] == pytest.approx(np.mean(per_seed)) and cell["n"] == 2
+        assert cell["std"] == pytest.approx(np.std(per_seed, ddof=1))
+    assert any("present | feedback" in ln for ln in lines) and "Table 1" in lines[0]
+    _, d3 = tables.table3(a, {"feedback": reports}, "cmd")
+    per_seed = [_independent(next(r for r in rep["results"] if r["teacher_present"])["records"])["ask_pct"]
+                for rep in reports]
+    assert d3["feedback/ask_pct/both_seen"]["mean"] == pytest.approx(np.mean(per_seed))
+
+
+def test_cli_writes_eval_json(runs, tmp_path):
+    out = tmp_path / "eval.json"
+    r = subprocess.run([sys.executable, "-m", "gtajax.evaluate", f"run={runs['feedback']}", "episodes=1",
+                        "splits=both_seen", "teacher=present", f"out={out}", "quiet=true"],
+                       env=ENV, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(out.read_text())
+    assert rep["curriculum"] == "feedback" and rep["gamma"] == 2.0 and rep["commit"] is not None
+    assert [x["split"] for x in rep["results"]] == ["both_seen"]
+    assert "| present | both_seen |" in r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run=/nonexistent/run"], "does not exist"),
+    (["run={empty}"], "has no checkpoint"),
+    (["run={feedback}", "splits=kitchen"], "unknown split"),
+    (["run={baseline}", "teacher=present"], "Baseline"),
+    (["run={baseline}", "noise=true"], "segmentation-trained"),
+    (["run={feedback}", "episodes=0"], "positive"),
+    (["run={feedback}", "colour=red"], "unknown key"),
+])
+def test_bad_input_one_line(runs, tmp_path, args, message):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    args = [a.format(empty=empty, **runs) for a in args]
+    r = subprocess.run([sys.executable, "-m", "gtajax.evaluate", *args], env=ENV, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
