@@ -142,3 +142,16 @@ def test_bad_input_one_line(runs, tmp_path, args, message):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
+
+
+def test_replay_of_a_trained_run(runs, tmp_path):
+    """``python -m gtajax.replay run=…`` records the trained agent's episodes (issue 7)."""
+    out = tmp_path / "run.rrd"
+    r = subprocess.run([sys.executable, "-m", "gtajax.replay", f"run={runs['feedback']}", "kitchen=kitchen_06",
+                        "object=Apple", "episodes=1", "max_steps=20", f"out={out}"],
+                       env=ENV, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    from rerun.chunk import RrdReader  # noqa: F401  (the reader the replay tests use)
+
+    assert out.stat().st_size > 10_000
+    assert "1 episodes in kitchen_06" in r.stdout
