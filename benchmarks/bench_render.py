@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
+from gtajax.render import packed
 from gtajax.render.frame import compose_objects, ray_tables, static_cached, static_direct
 from gtajax.render.objects import compose
 from gtajax.scene import build_scene
@@ -114,6 +115,9 @@ def cached_frame_fn(resolution: int, variant: str = "full"):
         if variant == "full":
             rgbc, depth, _, _ = compose_objects(tables, rgbc, depth, cams[cell], yaw, pitch, slots, placement)
             return rgbc, depth
+        if variant == "packed":  # the env's hot-path format: one fenced uint32 per pixel
+            rgbc, depth, _, owner = compose_objects(tables, rgbc, depth, cams[cell], yaw, pitch, slots, placement)
+            return packed.materialize(packed.pack_frame(rgbc, depth, owner == 0))
         lo, hi = object_boxes(slots, placement)
         rgb = object_colours(placement)
         cls = jnp.asarray(objects.OBJECT_CLASS_IDS)
@@ -297,7 +301,7 @@ def main(argv=None) -> int:
     k = load_kitchen(args.kitchen)
     for res in cfg["resolutions"]:
         s = build_scene(k, res)
-        r = bench_cached(s, res, cfg["batches"], cfg["repeats"])
+        r = bench_cached(s, res, cfg["batches"], cfg["repeats"], variant="packed")
         rows += r
         print(f"cached {res}px: " + ", ".join(f"B={x['batch']} {x['fps_median']:,.0f}" for x in r), flush=True)
         r = bench_direct(s, res, cfg["direct_batches"][res], cfg["repeats"])
