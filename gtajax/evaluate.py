@@ -60,10 +60,7 @@ def load_run(run_dir: str):
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(T.TrainConfig), saved))
     except Exception as e:  # noqa: BLE001 - any unreadable config is the user's folder's problem
         raise UserError(f"unreadable run config {cfg_path}: {type(e).__name__}") from None
-    try:
-        arrays, meta = train_cli.load_checkpoint(run_dir)
-    except train_cli.UserError as e:
-        raise UserError(str(e)) from None
+    arrays, meta = train_cli.load_checkpoint(run_dir)
     ecfg = T.env_config(cfg)
     pcfg = T.policy_config(cfg, ecfg)
     import jax

@@ -35,6 +35,8 @@ import signal
 import sys
 import time
 
+from gtajax.cli import UserError  # one user-error type for every command
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 CHECKPOINT = "checkpoint.npz"
@@ -43,10 +45,6 @@ METRICS = "metrics.jsonl"
 CONFIG = "config.yaml"
 FORMAT = "gtajax-train-checkpoint-v1"
 TIMING_KEYS = ("time", "sps")
-
-
-class UserError(Exception):
-    pass
 
 
 # ----------------------------------------------------------------------------- process setup
