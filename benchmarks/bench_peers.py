@@ -96,7 +96,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     ensure_hugepages()
     if a.quick:
-        run(batches=(64,), steps=8, repeats=1, out_dir=a.out)
+        run(batches=(64,), steps=8, repeats=3, out_dir=a.out)
     else:
         run(out_dir=a.out)
 
