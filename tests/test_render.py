@@ -331,3 +331,31 @@ def test_pose_off_the_grid(synthetic_scene_16):
 def test_bad_resolution(synthetic_kitchen, bad):
     with pytest.raises(ValueError, match=re.escape(repr(bad))):
         build_scene(synthetic_kitchen, bad)
+
+
+def test_object_two_metres_away_changes_the_image(scenes):
+    """Issue 2: a target 2 m away must change the policy's input even where no pixel centre hits it.
+
+    Each category in turn floats 2 m ahead on the optical axis of the level camera (a pose of the
+    open-plan kitchen_03 with more than 2.5 m of free view), centred on it: at 32 px the DishSponge
+    (4 cm tall, 11 cm wide) then lies between the pixel centres, so only its area coverage
+    (anti-aliasing) can show it."""
+    s = scenes("kitchen_03", 32)
+    depth_c = np.asarray(s.cache_depth).reshape(len(s.cams), 4, 4, 32, 32)[:, :, 1, 15:17, 15:17].min(axis=(-2, -1))
+    cell, yaw = map(int, np.argwhere(depth_c > 2.5)[0])
+    cam = s.cams[cell].astype(np.float64)
+    fwd = np.zeros(3)
+    fwd[[2, 0, 2, 0][yaw]] = [1.0, 1.0, -1.0, -1.0][yaw]
+    pose = s.pose_index(cell, yaw, 1)
+    rgbc0, depth0 = static_cached(s.cache_rgbc, s.cache_depth, pose, 32)
+    compose = jax.jit(lambda *a: compose_objects(ray_tables(32), *a))
+    pl = _placement(np.arange(objects.NUM_CATEGORIES))
+    for c, name in enumerate(objects.CATEGORIES):
+        pts = np.repeat((cam - fwd)[None], objects.NUM_CATEGORIES, 0)  # the others behind the camera
+        pts[c] = cam + 2.0 * fwd - np.array([0.0, objects.SIZES[c, 1] / 2, 0.0])
+        rgbc, _, hit, _ = compose(rgbc0, depth0, jnp.asarray(cam, jnp.float32), jnp.int32(yaw), jnp.int32(1),
+                                  jnp.asarray(pts, jnp.float32), pl)
+        rgb = np.asarray(rgbc) & 0xFFFFFF
+        assert (rgb != (np.asarray(rgbc0) & 0xFFFFFF)).any(), f"{name} 2 m ahead leaves the image unchanged"
+        if name == "DishSponge":
+            assert not bool(np.asarray(hit)[c]), "the sponge was meant to fall between pixel centres"
