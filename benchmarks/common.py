@@ -7,8 +7,6 @@ import os
 import platform
 import resource
 import statistics
-import subprocess
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -40,11 +38,9 @@ def peak_rss_mb() -> float:
 def machine() -> dict:
     import jax
 
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
-    except OSError:
-        commit = ""
+    from gtajax.cli import git_commit
+
+    commit = git_commit()
     return {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),

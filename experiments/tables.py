@@ -25,7 +25,7 @@ import sys
 import time
 
 from experiments import paper
-from gtajax.cli import UserError, fail, parse_kv
+from gtajax.cli import UserError, fail, git_commit, parse_kv
 
 DEFAULTS = {"table": "all", "seeds": 3, "total_steps": 10_000_000, "episodes": 100, "runs": "experiments/runs",
             "results": "experiments/results", "train_args": "", "only_report": False}
@@ -134,7 +134,7 @@ def collect(a, methods, noise_for=()):
 
 
 def _header(n, title, a, cmd):
-    return [f"# Table {n}: {title}", "", f"Command: `{cmd}`  ", f"Commit: `{_commit()}`  ",
+    return [f"# Table {n}: {title}", "", f"Command: `{cmd}`  ", f"Commit: `{git_commit()}`  ",
             f"Seeds: {a['seeds']}, {a['total_steps']:,} training steps each, {a['episodes']} evaluation episodes per "
             "kitchen and object. gtajax: mean ± std over seeds; paper: the published number.", ""]
 
@@ -207,13 +207,6 @@ def table4(a, reps, cmd):
     return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd) + rows, data
 
 
-def _commit():
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return ""
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if any(x in ("-h", "--help") for x in argv):
@@ -234,7 +227,7 @@ def main(argv=None) -> int:
             with open(md, "w") as f:
                 f.write("\n".join(lines) + "\n")
             with open(os.path.join(a["results"], f"table{n}.json"), "w") as f:
-                json.dump({"command": cmd, "commit": _commit(), "settings": a, "data": data}, f, indent=1)
+                json.dump({"command": cmd, "commit": git_commit(), "settings": a, "data": data}, f, indent=1)
             print(f"wrote {md}")
         print(f"done in {(time.time() - t0) / 60:.1f} min")
     except UserError as e:

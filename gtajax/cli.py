@@ -52,3 +52,15 @@ def reexec_with_hugepages() -> None:
     if os.environ.get("GLIBC_TUNABLES") is None and os.environ.get("GTAJAX_NO_REEXEC") != "1":
         env = dict(os.environ, GLIBC_TUNABLES="glibc.malloc.hugetlb=1")
         os.execve(sys.executable, list(sys.orig_argv), env)
+
+
+def git_commit() -> str:
+    """Short hash of the checkout gtajax runs from ('' outside a git checkout): results name it."""
+    import os
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except OSError:
+        return ""

@@ -30,11 +30,10 @@ from __future__ import annotations
 import functools
 import json
 import os
-import subprocess
 import sys
 import time
 
-from gtajax.cli import UserError, fail, parse_kv
+from gtajax.cli import UserError, fail, git_commit, parse_kv
 
 DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
             "gamma": 2.0, "greedy": False, "seed": 0, "out": "", "quiet": False, "chunk": 50}
@@ -225,14 +224,6 @@ def baseline_gamma(run_dir: str, episodes: int, seed: int, chunk: int, progress=
     return 0.1 * avg, avg
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=os.path.dirname(__file__)).stdout.strip()
-    except OSError:
-        return ""
-
-
 def format_tables(results: list[dict]) -> str:
     """The paper's tables for one run (SR/SPL, Δλ, ask statistics) as Markdown."""
     lines = ["| teacher | split | episodes | SR % | SPL % | ask % | consec. % | vapid % | insig. % | Δλ nav | Δλ ask |",
@@ -288,7 +279,7 @@ def run(a: dict) -> dict:
     report = {"run": os.path.abspath(a["run"]), "curriculum": cfg.curriculum, "train_seed": cfg.seed,
               "trained_steps": meta.get("env_steps"), "eval": {k: v for k, v in a.items()},
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
-              "baseline_all_dlambda": baseline_avg, "commit": _commit(), "seconds": time.time() - t0,
+              "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
               "results": results}
     out = a["out"] or os.path.join(a["run"], "eval.json")
     tmp = out + ".tmp"
