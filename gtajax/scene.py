@@ -8,6 +8,8 @@
 - the geodesic shortest path from the start to the nearest cell from which success is possible,
   per slot and target category (SPL's ``l_i``, DESIGN.md §5): success needs the camera within
   1.0 m of the object's *centre*, which sits half the object's height above the slot;
+- the geodesic distance from *every* cell to the nearest success cell, per slot and category
+  (the optional distance-reduction reward shaping of AllenAct's ObjectNav configs);
 - the per-pose cache of the static render (depth and packed colour+class per pixel).
 """
 
@@ -42,6 +44,7 @@ class Scene:
     success_cells: np.ndarray  # bool [N, S] cells from which any category at the slot can succeed
     success_by_category: np.ndarray  # bool [7, N, S] the same per target category
     shortest: np.ndarray  # float32 [S, 7] metres from the start to the nearest success cell, per category
+    goal_distance: np.ndarray  # float32 [N, S, 7] metres from each cell to the nearest success cell
     static: StaticTables
     cache_depth: jax.Array | None  # float32 [N·16, P]
     cache_rgbc: jax.Array | None  # uint32 [N·16, P]
@@ -85,6 +88,22 @@ def _build_cache(st: StaticTables, cams, resolution: int):
     return render_static_poses(st, all_cams, dir_index, rays, chunk=max(1, 16384 // (resolution * resolution)))
 
 
+def goal_distances(kitchen: Kitchen, by_cat: np.ndarray) -> np.ndarray:
+    """Metres from every navigable cell to the nearest cell of ``by_cat[c, :, s]``: ``[N, S, 7]``.
+
+    All-pairs BFS over the (connected) navigable cells, then a masked minimum per category; a
+    kitchen has a few hundred cells, so this is milliseconds to a second at load.
+    """
+    cells = kitchen.cells
+    d = np.stack([navigation.bfs_distances(kitchen.navigable, tuple(c))[cells[:, 0], cells[:, 1]]
+                  for c in cells]).astype(np.float64)  # [N, N] cells
+    d[d < 0] = np.inf
+    out = np.empty((len(cells), by_cat.shape[2], by_cat.shape[0]))
+    for c in range(by_cat.shape[0]):
+        out[:, :, c] = np.where(by_cat[c][None], d[:, :, None], np.inf).min(axis=1)
+    return out * CELL
+
+
 def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True) -> Scene:
     resolution = check_resolution(resolution)
     if not isinstance(kitchen, Kitchen):
@@ -110,9 +129,8 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
         raise KitchenError(f"kitchen {kitchen.spec.source}: no slot is reachable (success impossible everywhere)")
     cand, vis, by_cat = cand[keep], vis[:, :, keep], by_cat[:, :, keep]
 
-    bfs = navigation.bfs_distances(kitchen.navigable, tuple(kitchen.cells[kitchen.start_cell]))
-    cell_d = bfs[kitchen.cells[:, 0], kitchen.cells[:, 1]].astype(np.float64)  # [N]
-    shortest = (np.where(by_cat, cell_d[None, :, None], np.inf).min(axis=1) * CELL).T  # [S, 7]
+    goal = goal_distances(kitchen, by_cat)  # [N, S, 7]
+    shortest = goal[kitchen.start_cell]  # [S, 7]
 
     cache_depth = cache_rgbc = None
     if cache:
@@ -127,6 +145,7 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
         success_cells=by_cat.any(axis=0),
         success_by_category=by_cat,
         shortest=shortest.astype(np.float32),
+        goal_distance=goal.astype(np.float32),
         static=st,
         cache_depth=cache_depth,
         cache_rgbc=cache_rgbc,

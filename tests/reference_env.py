@@ -198,6 +198,7 @@ class ReferenceEnv:
         self.rng = np.random.default_rng(seed)
         self._sentences = {s: i for i, s in enumerate(language.enumerate_sentences())}
         # navigable cell lookup per kitchen: (i, j) -> cell index
+        self._goal = {}
         self._cell_at = []
         for sc in self.scenes:
             grid = -np.ones(sc.kitchen.navigable.shape, np.int64)
@@ -223,6 +224,29 @@ class ReferenceEnv:
 
     def pose(self, cell: int, yaw: int, pitch: int) -> int:
         return (cell * 4 + yaw) * NUM_PITCHES + pitch
+
+    def goal_distance(self, k: int, slot: int, target: int, cell: int) -> float:
+        """Metres from ``cell`` to the nearest cell from which Stop succeeds: a multi-source BFS
+        out of the success cells over the cell graph (not the scene's all-pairs table)."""
+        key = (k, slot, target)
+        if key not in self._goal:
+            sc = self.scenes[k]
+            n = len(sc.kitchen.cells)
+            dist = np.full(n, np.inf)
+            frontier = [int(c) for c in np.nonzero(sc.success_by_category[target][:, slot])[0]]
+            for c in frontier:
+                dist[c] = 0.0
+            while frontier:
+                nxt = []
+                for c in frontier:
+                    for yaw in range(4):
+                        m = self.move(k, c, yaw)
+                        if dist[m] == np.inf:
+                            dist[m] = dist[c] + CELL
+                            nxt.append(m)
+                frontier = nxt
+            self._goal[key] = dist
+        return float(self._goal[key][cell])
 
     # ------------------------------------------------------------------ episodes
     def new_state(self, k, slot, colour, target, teacher, cell=None, yaw=None, pitch=START_PITCH) -> RefState:
@@ -404,6 +428,9 @@ class ReferenceEnv:
         truncated = (t >= cfg.max_steps) and not terminated
         done = terminated or truncated
         reward = (cfg.success_reward if success else 0.0) - cfg.step_penalty
+        if cfg.reward_shaping:
+            reward += cfg.reward_shaping * (self.goal_distance(s.kitchen, p_hat, s.target, s.cell)
+                                            - self.goal_distance(s.kitchen, p_hat, s.target, cell))
 
         s.cell, s.yaw, s.pitch, s.phi, s.t = cell, yaw, pitch, phi, t
         if not invalid:

@@ -820,6 +820,29 @@ def test_mode_matches_reference(mode, env_factory, env_params, reset_big, refs):
         assert res["answered"] > 30
 
 
+def test_reward_shaping_matches_reference(env_scenes, env_params, reset_big):
+    """The optional distance-reduction reward (AllenAct's shaping_weight) equals the reference's,
+    whose goal distances come from a multi-source BFS out of the success cells."""
+    from gtajax.env.core import EnvConfig, ObjectNavEnv
+
+    cfg = EnvConfig(kitchens=ENV_KITCHENS, resolution=16, teacher=0.5, feedback="none", reward_shaping=2.0)
+    env = ObjectNavEnv(cfg)
+    params = env_params._replace(teacher=jnp.float32(0.5))
+    cache = (env_params.bank.cache_rgbc, env_params.bank.cache_depth)
+    ref = ReferenceEnv(env_scenes, cfg, np.asarray(env_params.categories), teacher=0.5, cache=cache)
+    res = rollout_against_reference(env, params, ref, small_base(reset_big, env.num_actions), 100, B_SMALL, seed=5,
+                                    record=True)
+    assert res["errors"] == [] and res["episodes"] > 5
+    # not vacuous: moves towards the goal earn 2·0.25 − 0.01, moves away −2·0.25 − 0.01
+    r = res["reward"][~res["success"]]
+    assert np.isclose(r, 0.49).any() and np.isclose(r, -0.51).any()
+    assert (np.isclose(r[:, None], [-0.01, 0.49, -0.51], atol=1e-5).any(-1)).all()
+    sc = env_scenes[0]
+    g = sc.goal_distance
+    assert g.min() == 0 and np.isfinite(g).all() and g.max() >= 1.0
+    assert np.allclose(g[sc.kitchen.start_cell], sc.shortest)
+
+
 # ------------------------------------------------------------------------------------------------
 # uncertainty map invariants (issue 4)
 # ------------------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ class Bank(NamedTuple):
     num_slots: jax.Array  # int32 [K]
     visible: jax.Array  # bool [T_poses, S_max]
     shortest: jax.Array  # float32 [K, S_max, 7] metres (SPL's l_i per target slot and category)
+    goal_distance: jax.Array  # float32 [T_cells, S_max, 7] metres to the nearest success cell (shaping)
 
 
 def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
@@ -47,7 +48,7 @@ def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
     slots = np.zeros((k, s_max, 3), np.float32)
     mask = np.zeros((k, s_max), bool)
     shortest = np.zeros((k, s_max, NUM_CATEGORIES), np.float32)
-    vis = []
+    vis, goal = [], []
     for i, s in enumerate(scenes):
         n = len(s.slots)
         slots[i, :n] = s.slots
@@ -56,6 +57,9 @@ def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
         v = np.zeros((s.num_poses, s_max), bool)
         v[:, :n] = s.visible
         vis.append(v)
+        g = np.zeros((len(s.cams), s_max, NUM_CATEGORIES), np.float32)
+        g[:, :n] = s.goal_distance
+        goal.append(g)
     bank = Bank(
         cache_rgbc=jnp.concatenate([s.cache_rgbc for s in scenes]),
         cache_depth=jnp.concatenate([s.cache_depth for s in scenes]),
@@ -69,5 +73,6 @@ def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
         num_slots=jnp.asarray(mask.sum(1).astype(np.int32)),
         visible=jnp.asarray(np.concatenate(vis)),
         shortest=jnp.asarray(shortest),
+        goal_distance=jnp.asarray(np.concatenate(goal)),
     )
     return bank, scenes

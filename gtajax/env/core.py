@@ -60,6 +60,10 @@ class EnvConfig:
     max_steps: int = 500  # episode length limit (truncation)
     success_reward: float = 10.0
     step_penalty: float = 0.01
+    # Weight of the distance-reduction reward: + w · (d_before − d_after), d the geodesic metres to
+    # the nearest cell from which Stop succeeds (AllenAct ObjectNav's ``shaping_weight``; 0 = the
+    # paper's reward as DESIGN.md §1 states it).
+    reward_shaping: float = 0.0
     alpha: float = 1.0  # ψ's α (metres)
     beta: float = 2.0  # ψ's β (metres)
     gamma: float = 2.0  # Δλ threshold for "statistically insignificant" Asks
@@ -317,6 +321,10 @@ class ObjectNavEnv:
         truncated = (t >= cfg.max_steps) & ~terminated
         done = terminated | truncated
         reward = jnp.where(success, cfg.success_reward, 0.0) - cfg.step_penalty
+        if cfg.reward_shaping:
+            d_before = b.goal_distance[state.cell, target_slot, state.target]
+            d_after = b.goal_distance[new_cell, target_slot, state.target]
+            reward = reward + cfg.reward_shaping * (d_before - d_after)
 
         shortest = b.shortest[state.kitchen, state.placement.slot[state.target], state.target]
         spl = jnp.where(success, jnp.where(jnp.maximum(stats.distance, shortest) > 0,

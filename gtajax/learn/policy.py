@@ -84,6 +84,9 @@ class PolicyConfig:
     """Widths of the shared ReLU backbone after the GRU (paper: 2 x 256)."""
     num_actions: int = 6
     """Number of actions (6 without Ask, 7 with Ask)."""
+    stop_bias: float = 0.0
+    """Initial bias of the Stop logit (index 5). Negative values make the untrained policy stop
+    rarely, so early episodes explore instead of ending after ~7 steps (1/7 chance per step)."""
 
     def __post_init__(self):
         if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
@@ -157,6 +160,7 @@ def init_policy(key, cfg: PolicyConfig):
         n = w
     params["backbone"] = backbone
     params["pi"] = dense_init(next(keys), n, cfg.num_actions, gain=0.01)
+    params["pi"]["b"] = params["pi"]["b"].at[5].set(cfg.stop_bias)  # 5 = Stop (env.core.STOP)
     params["v"] = dense_init(next(keys), n, 1, gain=1.0)
     return params
 

@@ -109,6 +109,10 @@ class TrainConfig:
     kitchens: list[str] = _f([], "override the split's kitchen list (names or paths)")
     categories: list[str] = _f([], "override the split's target categories (e.g. [Apple])")
     max_episode_steps: int = _f(500, "episode length limit")
+    success_reward: float = _f(10.0, "reward for a successful Stop (paper: +10)")
+    step_penalty: float = _f(0.01, "penalty every step (paper: 0.01)")
+    reward_shaping: float = _f(0.0, "weight of the reward for reducing the geodesic distance to the goal "
+                                    "(AllenAct ObjectNav's shaping_weight; 0 = the paper's reward)")
     encoder: list[int] = _f([8, 16], "channels of each patch-conv layer")
     encoder_patches: list[int] = _f([4, 2], "patch (= stride) of each conv layer")
     encoder_dense: int = _f(0, "dense layer after the conv stack (0 = none: flatten)")
@@ -116,6 +120,7 @@ class TrainConfig:
     feedback_proj: int = _f(32, "language-feedback-embedding projection size")
     gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
     backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
+    stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
     out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = _f(False, "plain log lines instead of the progress bar")
@@ -176,6 +181,8 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
     try:
         return EnvConfig(split=cfg.split, feedback=mode, teacher=eta, resolution=cfg.resolution,
                          scenes=cfg.scenes, max_steps=cfg.max_episode_steps,
+                         success_reward=float(cfg.success_reward), step_penalty=float(cfg.step_penalty),
+                         reward_shaping=float(cfg.reward_shaping),
                          kitchens=tuple(cfg.kitchens), categories=tuple(cfg.categories))
     except (ValueError, KeyError) as e:
         raise ConfigError(str(e).splitlines()[0] if str(e) else repr(e)) from None
@@ -195,6 +202,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             use_feedback_embedding=ecfg.feedback == "language",
             gru_size=cfg.gru_size,
             backbone=tuple(int(x) for x in cfg.backbone),
+            stop_bias=float(cfg.stop_bias),
             num_actions=ecfg.num_actions,
         )
     except ValueError as e:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -24,6 +25,7 @@ from gtajax.render import camera
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
+SPLAT = 4  # pixels per axis a rectangle narrower than AA_MAX_PIXELS can touch
 
 
 class RayTables:
@@ -50,12 +52,6 @@ def _slab(lo, hi, d):
     near = jnp.where(d == 0, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
     far = jnp.where(d == 0, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
     return near, far
-
-
-def _coverage(a, b, n):
-    """Fraction of each of ``n`` unit pixel intervals [i, i+1) covered by [a, b]."""
-    i = jnp.arange(n, dtype=jnp.float32)
-    return jnp.clip(jnp.minimum(b, i + 1) - jnp.maximum(a, i), 0.0, 1.0)
 
 
 def compose(
@@ -95,9 +91,7 @@ def compose(
     ct, st = jnp.cos(th), jnp.sin(th)
     num = lo.shape[0]
     owner = jnp.full((n, n), -1, jnp.int32)
-    # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
-    aa_w = jnp.zeros((n, n), jnp.float32)
-    aa_px = rgbc
+    splats = []  # per small object: its few-pixel footprint, blended after all depth tests
     for o in range(num):
         rel_lo = lo[o] - cam
         rel_hi = hi[o] - cam
@@ -130,29 +124,22 @@ def compose(
             hit = hit & visible[o]
         px = jnp.where(cn[None, :] > rn[:, None], col_px[None, :], row_px[:, None])
         if antialias:
-            cov_r, cov_c, z_min = _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
+            u0, u1, v0, v1, z_min, small = _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
             if visible is not None:
-                cov_r = jnp.where(visible[o], cov_r, 0.0)
-            w = jnp.where(z_min < depth, cov_r[:, None] * cov_c[None, :], 0.0)
-            better = w > aa_w
-            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
-            aa_px = jnp.where(better, px, aa_px)
+                small = small & visible[o]
+            splats.append((o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px))
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
         owner = jnp.where(hit, o, owner)
-    if antialias:
-        rgbc = _blend(rgbc, aa_px, aa_w)
+    for sp in splats:
+        rgbc = _splat(rgbc, depth, owner, n, *sp)
     hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
     return rgbc, depth, hit_any, owner
 
 
-def _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
-    """Separable pixel coverage (rows [H], columns [W]) of a box narrower than AA_MAX_PIXELS.
-
-    The box's 8 corners (camera-aligned coordinates) are projected; the coverage of their
-    bounding rectangle is zero unless the box is in front of the camera and small.  Returns also
-    the nearest corner depth for the depth test.
-    """
+def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
+    """Bounding rectangle (pixels) of a box's 8 projected corners, its nearest corner depth, and
+    whether it is in front of the camera and narrower than AA_MAX_PIXELS both ways."""
     n = tables.resolution
     scale = n / (2 * tables.tan)
     us, vs, zs = [], [], []
@@ -169,8 +156,33 @@ def _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
     mx = lambda xs: functools.reduce(jnp.maximum, xs)  # noqa: E731
     u0, u1, v0, v1, z_min = mn(us), mx(us), mn(vs), mx(vs), mn(zs)
     small = (z_min > 0.05) & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
-    cov_r = jnp.where(small, _coverage(v0, v1, n), 0.0)
-    return cov_r, _coverage(u0, u1, n), z_min
+    return u0, u1, v0, v1, z_min, small
+
+
+def _splat(rgbc, depth, owner, n, o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px):
+    """Blend a small object's area coverage into the SPLAT×SPLAT pixels around it.
+
+    A rectangle under AA_MAX_PIXELS wide touches at most SPLAT pixels per axis, so the work is
+    O(SPLAT²) per object instead of O(H·W) (it was ~40 % of the env step done per pixel).  Pixels
+    the object's own centre-hits already show fully, and pixels nearer than its nearest corner
+    occlude it; the face colour per pixel is chosen as for a hit.
+    """
+    p = min(SPLAT, n)
+    r0 = jnp.clip(jnp.floor(v0), 0, n - p).astype(jnp.int32)
+    c0 = jnp.clip(jnp.floor(u0), 0, n - p).astype(jnp.int32)
+    rows = r0.astype(jnp.float32) + jnp.arange(p, dtype=jnp.float32)
+    cols = c0.astype(jnp.float32) + jnp.arange(p, dtype=jnp.float32)
+    cov_r = jnp.clip(jnp.minimum(v1, rows + 1) - jnp.maximum(v0, rows), 0.0, 1.0)
+    cov_c = jnp.clip(jnp.minimum(u1, cols + 1) - jnp.maximum(u0, cols), 0.0, 1.0)
+    sl = lambda a: jax.lax.dynamic_slice(a, (r0, c0), (p, p))  # noqa: E731
+    d_p, own_p, px0 = sl(depth), sl(owner), sl(rgbc)
+    cn_p = jax.lax.dynamic_slice(cn, (c0,), (p,))
+    rn_p = jax.lax.dynamic_slice(rn, (r0,), (p,))
+    colp = jax.lax.dynamic_slice(col_px, (c0,), (p,))
+    rowp = jax.lax.dynamic_slice(row_px, (r0,), (p,))
+    px = jnp.where(cn_p[None, :] > rn_p[:, None], colp[None, :], rowp[:, None])
+    w = jnp.where(small & (z_min < d_p) & (own_p != o), cov_r[:, None] * cov_c[None, :], 0.0)
+    return jax.lax.dynamic_update_slice(rgbc, _blend(px0, px, w), (r0, c0))
 
 
 def _blend(rgbc, px, w):
