@@ -230,6 +230,23 @@ def _fmt_steps(n):
     return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.1f}k"
 
 
+def _init_distributed(jax, cfg) -> None:
+    """``jax.distributed.initialize`` for multi-host runs (README, "More than one machine")."""
+    kw = {}
+    if cfg.coordinator:
+        kw["coordinator_address"] = cfg.coordinator
+    if cfg.num_processes > 0:
+        kw["num_processes"] = cfg.num_processes
+    if cfg.process_id >= 0:
+        kw["process_id"] = cfg.process_id
+    # CPU hosts need a collectives library for cross-process all-reduces (GPUs use NCCL anyway)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    try:
+        jax.distributed.initialize(**kw)
+    except (ValueError, RuntimeError) as e:
+        raise UserError(f"distributed=true: jax.distributed.initialize failed: {str(e).splitlines()[0]}") from None
+
+
 def run(cfg) -> int:
     import numpy as np
     import yaml
@@ -240,7 +257,11 @@ def run(cfg) -> int:
 
     cfgd = config_dict(cfg)
     out = cfg.out
+    if cfg.distributed:
+        _init_distributed(jax, cfg)
     devices = jax.devices()
+    # multi-host: every process runs this same program (SPMD); process 0 alone writes the run folder
+    is_main = jax.process_index() == 0
     try:
         T.check_config(cfg, len(devices))
     except T.ConfigError as e:
@@ -304,17 +325,19 @@ def run(cfg) -> int:
         state = tr.place(state_host)
         # drop metrics lines past the checkpoint (they will be recomputed)
         rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
-        _atomic_write_bytes(os.path.join(out, METRICS),
-                            lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
+        if is_main:
+            _atomic_write_bytes(os.path.join(out, METRICS),
+                                lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
         if start_update >= tr.num_updates:
             print(f"run in {out!r} is already finished ({start_update} updates)")
             return 0
     else:
-        os.makedirs(out, exist_ok=True)
-        with open(cfg_path + ".tmp", "w") as f:
-            yaml.safe_dump(cfgd, f, sort_keys=False)
-        os.replace(cfg_path + ".tmp", cfg_path)
-        open(os.path.join(out, METRICS), "w").close()
+        if is_main:
+            os.makedirs(out, exist_ok=True)
+            with open(cfg_path + ".tmp", "w") as f:
+                yaml.safe_dump(cfgd, f, sort_keys=False)
+            os.replace(cfg_path + ".tmp", cfg_path)
+            open(os.path.join(out, METRICS), "w").close()
         state = tr.init(jax.random.PRNGKey(cfg.seed))
     build_s = time.perf_counter() - t_build
 
@@ -323,7 +346,10 @@ def run(cfg) -> int:
     compile_s = time.perf_counter() - t0
 
     def checkpoint(u, state, finished=False):
-        arrays = {f"train/{k}": np.asarray(v) for k, v in jax.device_get(T.flatten_state(state)).items()}
+        # host_array gathers env shards from every host (a collective: all processes call it)
+        arrays = {f"train/{k}": T.host_array(v) for k, v in T.flatten_state(state).items()}
+        if not is_main:
+            return
         arrays.update({f"window/{k}": np.asarray(v, np.float64) for k, v in window.items()})
         meta = {"format": FORMAT, "update": u, "env_steps": u * tr.steps_per_update,
                 "num_updates": tr.num_updates, "finished": finished, "devices": len(devices),
@@ -338,7 +364,9 @@ def run(cfg) -> int:
     sigint_at = int(os.environ.get("GTAJAX_DEBUG_SIGINT_AT_UPDATE", "0"))
     total = tr.num_updates * tr.steps_per_update
     bar = None
-    if not cfg.quiet:
+    if not is_main:
+        pass
+    elif not cfg.quiet:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=start_update * tr.steps_per_update, unit="step",
@@ -346,14 +374,14 @@ def run(cfg) -> int:
     else:
         print(f"{tr.num_updates} updates of {tr.steps_per_update} steps on {len(devices)} device(s); "
               f"build {build_s:.1f}s, compile {compile_s:.1f}s", flush=True)
-    metrics_f = open(os.path.join(out, METRICS), "a")
+    metrics_f = open(os.path.join(out, METRICS), "a") if is_main else open(os.devnull, "w")
     t_run = time.perf_counter()
     t_last, steps_last = t_run, start_update * tr.steps_per_update
     recent_sr = float("nan")
     try:
         for u in range(start_update, tr.num_updates):
             state, m = update(state, tr.env_params)
-            m = jax.device_get(m)
+            m = jax.tree.map(T.host_array, m)
             for k in T.WINDOW_KEYS:
                 window[k] += np.float64(m[k])
             done_u = u + 1
@@ -379,7 +407,7 @@ def run(cfg) -> int:
                 if bar is not None:
                     bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={recent_sr:.3f} ask={summ['ask_pct']:.1f}% "
                                         f"ent={row['entropy']:.2f}", refresh=False)
-                else:
+                elif is_main:
                     eta = (total - steps) / max(sps, 1e-9)
                     print(f"update {done_u}/{tr.num_updates} steps {_fmt_steps(steps)} sps {sps:,.0f} "
                           f"sr {recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {row['entropy']:.3f} "

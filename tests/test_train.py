@@ -370,6 +370,25 @@ def test_one_vs_two_devices(tmp_path, jax_cache):
         assert a["episodes"] == b["episodes"] and a["sr"] == b["sr"]
         np.testing.assert_allclose(a["loss"], b["loss"], rtol=1e-3, atol=1e-5)
 
+    # multi-host: two processes of one device each (jax.distributed over localhost, gloo
+    # collectives) run the same global program as one process with two devices: equal results
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        port = sock.getsockname()[1]
+    dist = args + [f"out={tmp_path / 'dist'}", "distributed=true", f"coordinator=localhost:{port}",
+                   "num_processes=2"]
+    worker = subprocess.Popen([sys.executable, "-m", "gtajax.train", *dist, "process_id=1"], cwd=REPO,
+                              env=_env(jax_cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    r3 = run_cli(dist + ["process_id=0"], jax_cache)
+    _, err1 = worker.communicate(timeout=600)
+    assert r3.returncode == 0 and worker.returncode == 0, r3.stderr + err1
+    p3 = load_params(tmp_path / "dist")
+    for k in p2:
+        np.testing.assert_array_equal(p2[k], p3[k], err_msg=k)
+    assert [r["loss"] for r in metric_rows(tmp_path / "dist")] == [r["loss"] for r in m2]
+
 
 def test_learning_beats_random(tmp_path, jax_cache):
     """One small kitchen, one target (Apple), teacher always present, 16 px, short episodes:

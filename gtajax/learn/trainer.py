@@ -90,9 +90,9 @@ class TrainConfig:
     total_steps: int = _f(10_000_000, "environment steps to train for (rounded down to whole updates)")
     num_envs: int = _f(512, "parallel environments (split over the devices)")
     num_steps: int = _f(32, "rollout length per update (steps per env); BPTT length")
-    num_minibatches: int = _f(4, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
+    num_minibatches: int = _f(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
     update_epochs: int = _f(4, "PPO epochs per update")
-    lr: float = _f(3e-4, "Adam learning rate (initial)")
+    lr: float = _f(1e-3, "Adam learning rate (initial; paper 3e-4 with ~8x more gradient steps)")
     anneal_lr: bool = _f(True, "decay the learning rate linearly to 0 over the run")
     adam_eps: float = _f(1e-5, "Adam epsilon")
     gamma: float = _f(0.99, "discount factor")
@@ -128,10 +128,16 @@ class TrainConfig:
     log_every: int = _f(1, "write a metrics.jsonl line every N updates")
     cpu_devices: int = _f(0, "CPU only: split the host into N XLA devices "
                              "(0 = one per core, 1 = off); takes effect at process start")
+    distributed: bool = _f(False, "multi-host: call jax.distributed.initialize() first (the coordinator comes "
+                                  "from the cluster environment, or from the three keys below)")
+    coordinator: str = _f("", "multi-host: coordinator address host:port (with distributed=true)")
+    num_processes: int = _f(0, "multi-host: number of processes (0 = from the cluster environment)")
+    process_id: int = _f(-1, "multi-host: this process's index (-1 = from the cluster environment)")
 
 
 # keys that may differ between a run and its resumption (they do not change the numbers)
-VOLATILE_KEYS = ("resume", "quiet", "checkpoint_every", "out", "cpu_devices")
+VOLATILE_KEYS = ("resume", "quiet", "checkpoint_every", "out", "cpu_devices", "distributed", "coordinator",
+                 "num_processes", "process_id")
 
 
 def config_help() -> list[tuple[str, str, Any, str]]:
@@ -323,8 +329,27 @@ class Trainer:
         return self.mesh.size
 
     def place(self, state_np: TrainState) -> TrainState:
-        """Host arrays -> device arrays with the trainer's shardings."""
-        return jax.device_put(state_np, self.state_sharding)
+        """Host arrays -> device arrays with the trainer's shardings (every process passes the
+        same global arrays; each keeps the shards of its own devices)."""
+        return jax.tree.map(global_array, state_np, self.state_sharding)
+
+
+def global_array(x, sharding):
+    """A global ``jax.Array`` from a host array that every process holds whole — works on one
+    host and across hosts alike (``device_put`` needs addressable devices)."""
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def host_array(x) -> np.ndarray:
+    """The whole value of a (possibly multi-host) ``jax.Array`` on this host."""
+    if getattr(x, "is_fully_addressable", True):
+        return np.asarray(jax.device_get(x))
+    if x.is_fully_replicated:
+        return np.asarray(x.addressable_data(0))
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
 def make_train(cfg: TrainConfig, devices=None) -> Trainer:
@@ -360,7 +385,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     traj_spec = P(None, AXIS)
 
     # ------------------------------------------------------------------ init (global view)
-    def init_fn(key):
+    def init_fn(key, env_params):
         k_params, k_env, k_run = jax.random.split(key, 3)
         params = init_policy(k_params, pcfg)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, B), env_params)
@@ -368,7 +393,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
                           obs=compact_obs(obs, feedback), hidden=initial_hidden(pcfg, B),
                           reset=jnp.ones((B,), F32))
 
-    init = jax.jit(init_fn, out_shardings=state_sharding)
+    init_jit = jax.jit(init_fn, out_shardings=state_sharding)
 
     # ------------------------------------------------------------------ per-device pieces
     def local_rows(x):
@@ -496,12 +521,17 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     rollout = jax.jit(smap(rollout_only, (state_spec, P()), (state_spec, traj_specs, P())))
     learn = jax.jit(smap(learn_only, (state_spec, traj_specs, P()), (state_spec, P())))
 
-    env_params = jax.device_put(env_params, rep)
+    env_params = jax.tree.map(lambda x: global_array(x, rep), env_params)
+
+    def init(key):
+        # the key as a host value: the same on every process, so it is a valid global input
+        return init_jit(np.asarray(key), env_params)
+
     tr = Trainer(cfg=cfg, env=env, env_params=env_params, policy_cfg=pcfg, mesh=mesh,
                  num_updates=num_updates, steps_per_update=steps_per_update,
                  state_sharding=state_sharding, init=init, update=update, rollout=rollout,
                  learn=learn)
-    tr.state_shape = jax.eval_shape(init_fn, jax.random.PRNGKey(0))
+    tr.state_shape = jax.eval_shape(init_fn, jax.random.PRNGKey(0), env_params)
     return tr
 
 
