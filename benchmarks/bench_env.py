@@ -99,6 +99,18 @@ def make_env(split, kitchens, resolution):
         return env
 
 
+def obs_bytes_per_step(env) -> int:
+    """Bytes of one env's observation as the trainer stores it (``trainer.compact_obs``: the packed
+    uint32 pixels, H·W·4 bytes, plus the target, teacher and previous-action scalars) — what a
+    step must write at the least; the decoded rgb/depth/mask are fused away when unused."""
+    from gtajax.learn.trainer import compact_obs
+
+    params = env.default_params()
+    obs, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), params)
+    cobs = jax.eval_shape(lambda o: compact_obs(o, env.config.feedback), obs)
+    return int(sum(np.prod(x.shape, dtype=np.int64) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(cobs)))
+
+
 def rollout_fn(env, steps: int):
     """jit(scan of the vmapped step): (key, states, params) → (states, checksum, episodes ended).
 
@@ -264,6 +276,7 @@ def main(argv=None) -> int:
     env = make_env(cfg["split"], cfg["kitchens"], cfg["resolution"])
     result["bank_build_s"] = time.perf_counter() - t0
     result["num_kitchens"] = len(env.scenes)
+    result["obs_bytes_per_step"] = obs_bytes_per_step(env)
     result["bank_cache_mb"] = float(sum(s.cache_bytes for s in env.scenes) / 1e6)
     print(f"bank: {len(env.scenes)} kitchens, {result['bank_cache_mb']:.0f} MB cache, "
           f"{result['bank_build_s']:.1f} s", flush=True)

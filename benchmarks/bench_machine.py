@@ -4,6 +4,11 @@
 - memory GB/s: a jitted elementwise ``x + 1`` over a large float32 array (reads and writes
   every byte once: 2 · nbytes per call).
 
+With several (e.g. fake CPU) devices, :func:`measure` can split the work over them (the rows of
+the first matrix and the streamed array sharded over a 1-D mesh), so the ceiling is that of
+the whole machine as a multi-device program sees it; ``bench_train`` does this in its own
+process.
+
     python -m benchmarks.bench_machine [--quick]
 """
 
@@ -14,26 +19,53 @@ import argparse
 from benchmarks.common import ensure_hugepages, machine, timeit, write_json
 
 
-def run(n: int = 2048, mem_mb: int = 512, repeats: int = 5, out_dir=None) -> dict:
+def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) -> dict:
+    """``{matmul_n, matmul_gflops, memory_mb, memory_gb_per_s, ceiling_devices}``; writes nothing.
+
+    ``devices``: a list of devices to split the work over (None: the default device only)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+    devices = list(devices) if devices else []
+    if len(devices) > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+        mesh = Mesh(np.array(devices), ("d",))
+        rows, rep = NamedSharding(mesh, P("d")), NamedSharding(mesh, P())
+        n = -(-n // len(devices)) * len(devices)
+    else:
+        rows = rep = None
+
+    def put(x, s):
+        return jax.device_put(x, s) if s is not None else x
+
+    a = put(jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32), rows)
+    b = put(jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32), rep)
     mm = jax.jit(jnp.dot)
     mm(a, b).block_until_ready()
     sec = timeit(lambda: mm(a, b).block_until_ready(), repeats)
     gflops = 2 * n**3 / sec / 1e9
 
-    x = jnp.zeros((mem_mb * 2**20 // 4,), jnp.float32)
+    count = mem_mb * 2**20 // 4
+    count -= count % max(len(devices), 1)
+    x = put(jnp.zeros((count,), jnp.float32), rows)
     inc = jax.jit(lambda v: v + 1.0)
     inc(x).block_until_ready()
     sec_m = timeit(lambda: inc(x).block_until_ready(), repeats)
     gbs = 2 * x.nbytes / sec_m / 1e9
-    payload = {"benchmark": "machine", "matmul_n": n, "matmul_gflops": gflops, "memory_mb": mem_mb,
-               "memory_gb_per_s": gbs, "machine": machine()}
+    del a, b, x
+    return {"matmul_n": n, "matmul_gflops": gflops, "memory_mb": mem_mb, "memory_gb_per_s": gbs,
+            "ceiling_devices": max(len(devices), 1)}
+
+
+def run(n: int = 2048, mem_mb: int = 512, repeats: int = 5, out_dir=None) -> dict:
+    m = measure(n, mem_mb, repeats)
+    payload = {"benchmark": "machine", "matmul_n": m["matmul_n"], "matmul_gflops": m["matmul_gflops"],
+               "memory_mb": mem_mb, "memory_gb_per_s": m["memory_gb_per_s"], "machine": machine()}
     write_json("machine.json", payload, out_dir)
-    print(f"matmul {n}×{n} f32: {gflops:.1f} GFLOP/s;  elementwise stream {mem_mb} MB: {gbs:.1f} GB/s")
+    print(f"matmul {n}×{n} f32: {m['matmul_gflops']:.1f} GFLOP/s;  elementwise stream {mem_mb} MB: "
+          f"{m['memory_gb_per_s']:.1f} GB/s")
     return payload
 
 

@@ -10,6 +10,15 @@ then times ``--updates`` updates and splits one update's time into
 and projects the wall time of ``total_steps`` (default 10M) env steps. Peak memory is the
 process's max RSS (``resource.getrusage``). JSON -> benchmarks/results/train.json.
 
+The limit (issue 8, part 4): the FLOPs and bytes of the compiled programs (XLA's cost analysis,
+with loop bodies × trip counts: see ``benchmarks/xla_cost.py``) per env step —
+``flops_per_step`` / ``bytes_per_step`` = {rollout, learn, env, policy_forward, total} and
+``obs_bytes_per_step`` (the stored observation) — and, measured at the end of the same process
+on the same devices, this machine's ``ceiling``: matmul GFLOP/s, stream GB/s, and the fractions
+of them the training reaches (FLOPs per step × steps/s ÷ matmul peak; bytes likewise).  XLA's
+"bytes accessed" ignores caches (operands + result of every post-fusion op), so the bytes
+fraction is of an upper bound on the traffic and may exceed 1 when the working set fits in cache.
+
     python benchmarks/bench_train.py                    # the default grid, 2 host devices
     python benchmarks/bench_train.py --quick            # one tiny config (smoke test)
     python benchmarks/bench_train.py --envs 1024 2048 --resolutions 32 --curriculum semi25
@@ -29,6 +38,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script: `benchmarks.*` must import
+    sys.path.insert(0, str(ROOT))
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "train.json"
 
 
@@ -41,7 +52,8 @@ def parse(argv):
     ap.add_argument("--num-steps", type=int, default=32)
     ap.add_argument("--minibatch", type=int, default=0,
                     help="samples per minibatch (0 = use --num-minibatches)")
-    ap.add_argument("--num-minibatches", type=int, default=4)
+    ap.add_argument("--num-minibatches", type=int, default=0,
+                    help="minibatches per epoch (0 = TrainConfig's default)")
     ap.add_argument("--updates", type=int, default=3, help="timed updates per config")
     ap.add_argument("--devices", type=int, default=0, help="host devices (0 = one per core)")
     ap.add_argument("--kitchens", nargs="*", default=None, help="override the split's kitchens")
@@ -51,14 +63,22 @@ def parse(argv):
     return ap.parse_args(argv)
 
 
-def reexec(args, argv):
-    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
-        return
-    env = dict(os.environ, GTAJAX_NO_REEXEC="1")
-    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    n = args.devices or os.cpu_count() or 1
+def _with_devices(env: dict, n: int) -> dict:
     if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    return env
+
+
+def reexec(args, argv):
+    n = args.devices or os.cpu_count() or 1
+    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
+        # no re-exec (no huge pages), but the device count still applies: XLA reads XLA_FLAGS when
+        # the backend starts, which has not happened yet in this process
+        if "jax" not in sys.modules:
+            _with_devices(os.environ, n)
+        return
+    env = _with_devices(dict(os.environ, GTAJAX_NO_REEXEC="1"), n)
+    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
     os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
 
 
@@ -70,11 +90,13 @@ def bench_one(args, resolution, num_envs):
     import jax
     from jax.sharding import PartitionSpec as P
 
+    from benchmarks.xla_cost import program_cost
     from gtajax.learn import trainer as T
-    from gtajax.learn.policy import num_params
+    from gtajax.learn.policy import apply_policy, num_params
     from gtajax.train import parse_config
 
-    M = max(1, (num_envs * args.num_steps) // args.minibatch) if args.minibatch else args.num_minibatches
+    M = (max(1, (num_envs * args.num_steps) // args.minibatch) if args.minibatch
+         else args.num_minibatches or T.TrainConfig().num_minibatches)
     dl = [f"curriculum={args.curriculum}", f"num_envs={num_envs}", f"num_steps={args.num_steps}",
           f"num_minibatches={M}", f"resolution={resolution}", f"total_steps={args.total_steps}", "out=/dev/null"]
     if args.kitchens:
@@ -122,6 +144,8 @@ def bench_one(args, resolution, num_envs):
 
     t_roll = timed(roll, state, tr.env_params)
     t_learn = timed(learn, st2, traj, tr.env_params)
+    steps = tr.steps_per_update
+    obs_bytes = sum(x.nbytes for x in jax.tree.leaves(traj["obs"])) / steps  # global arrays: whole batch
     del traj, st2
 
     env, B, Tn, A = tr.env, cfg.num_envs, cfg.num_steps, tr.env.num_actions
@@ -142,9 +166,36 @@ def bench_one(args, resolution, num_envs):
 
     env_only = jax.jit(jax.shard_map(env_only_local, mesh=tr.mesh, in_specs=(P(T.AXIS), P(), P()),
                                      out_specs=(P(T.AXIS), P(None, T.AXIS)), check_vma=False))
-    t_env = timed(env_only, state.env_state, tr.env_params, jax.random.PRNGKey(1))
+    env_key = jax.random.PRNGKey(1)
+    env_c = env_only.lower(state.env_state, tr.env_params, env_key).compile()
+    t_env = timed(env_c, state.env_state, tr.env_params, env_key)
 
-    steps = tr.steps_per_update
+    # ---- the limit: FLOPs and bytes per env step of each compiled program (already compiled above)
+    # Under shard_map the compiled module is the per-device SPMD program, so XLA's cost analysis
+    # counts ONE device's share (checked: quick config, 16 envs, rollout 7.1e7 FLOPs at 1 device,
+    # 3.6e7 at 2; learn 4.7e8 vs 2.5e8 — a bit over half, since the replicated work, Adam and the
+    # gradient clipping, runs on every device). × devices = what the whole machine executes for
+    # the whole batch (replicated work counted once per device, as it is executed).
+    nd = tr.num_devices
+    t0 = time.perf_counter()
+    costs = {"rollout": program_cost(roll), "learn": program_cost(learn), "env": program_cost(env_c),
+             "total": program_cost(upd)}
+    per_step = {k: {"flops": c["flops"] * nd / steps, "bytes": c["bytes accessed"] * nd / steps}
+                for k, c in costs.items()}
+    # the policy alone: apply_policy on one step of the whole batch, a one-device program
+    pcfg = tr.policy_cfg
+
+    def policy_step(params, cobs, hidden, reset, embeddings):
+        return apply_policy(params, pcfg, T.policy_obs(cobs, embeddings, pcfg), hidden, reset)
+
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
+                            (state.params, state.obs, state.hidden, state.reset, tr.env_params.embeddings))
+    costs["policy_forward"] = program_cost(jax.jit(policy_step).lower(*abstract).compile())
+    per_step["policy_forward"] = {"flops": costs["policy_forward"]["flops"] / B,
+                                  "bytes": costs["policy_forward"]["bytes accessed"] / B}
+    order = ("rollout", "learn", "env", "policy_forward", "total")
+    cost_s = time.perf_counter() - t0
+
     sps = steps / t_update
     return {
         "curriculum": cfg.curriculum, "resolution": resolution, "num_envs": num_envs,
@@ -165,8 +216,41 @@ def bench_one(args, resolution, num_envs):
         "projected_total_min_idle": (args.total_steps // steps) * cpu_per_update / (os.cpu_count() or 1) / 60.0,
         "load_avg": os.getloadavg()[0],
         "peak_rss_mb": peak_rss_mb(),
+        "flops_per_step": {k: per_step[k]["flops"] for k in order},
+        "bytes_per_step": {k: per_step[k]["bytes"] for k in order},
+        "obs_bytes_per_step": obs_bytes,
+        "cost_analysis": {
+            "seconds": cost_s,
+            "scope": f"per-device SPMD program x {nd} devices" if nd > 1 else "one device",
+            "loop_aware": all(c["loop_aware"] for c in costs.values()),
+            "loops": {k: c["loops"] for k, c in costs.items()},
+            "unknown_trip_counts": sum(c["unknown_trip_counts"] for c in costs.values()),
+            # XLA's raw figures (loop bodies once), per program call, per device
+            "xla_raw_flops": {k: c["xla_flops"] for k, c in costs.items()},
+            "errors": {k: c["loop_aware_error"] for k, c in costs.items() if "loop_aware_error" in c},
+        },
         "sr_last": float(m["success"] / max(float(m["episodes"]), 1.0)),
     }
+
+
+def ceiling(results, quick: bool) -> dict:
+    """This machine's matmul and stream ceilings, measured now on all of this process's devices
+    (``benchmarks.bench_machine.measure``, a few seconds; writes no machine.json), and each
+    result's ``ceiling`` entry: the fraction of them the training reaches."""
+    import jax
+
+    from benchmarks.bench_machine import measure
+
+    m = measure(n=512, mem_mb=32, repeats=2, devices=jax.devices()) if quick else \
+        measure(n=2048, mem_mb=512, repeats=5, devices=jax.devices())
+    for r in results:
+        gflops = r["flops_per_step"]["total"] * r["sps"] / 1e9
+        gbs = r["bytes_per_step"]["total"] * r["sps"] / 1e9
+        r["ceiling"] = {"matmul_gflops": m["matmul_gflops"], "memory_gb_per_s": m["memory_gb_per_s"],
+                        "matmul_n": m["matmul_n"], "memory_mb": m["memory_mb"], "devices": m["ceiling_devices"],
+                        "train_gflops_achieved": gflops, "train_flop_fraction": gflops / m["matmul_gflops"],
+                        "train_gb_per_s_achieved": gbs, "train_bytes_fraction": gbs / m["memory_gb_per_s"]}
+    return m
 
 
 def main(argv=None):
@@ -179,6 +263,14 @@ def main(argv=None):
         args.total_steps = 10_000_000
     import jax
 
+    from gtajax.learn.trainer import TrainConfig
+
+    default_mb = TrainConfig().num_minibatches
+    if args.minibatch:
+        print(f"minibatches per epoch: {args.minibatch} samples each")
+    else:
+        print(f"minibatches per epoch: {args.num_minibatches or default_mb}"
+              + ("" if args.num_minibatches else " (TrainConfig default)"))
     results = []
     print(f"{'res':>4} {'envs':>6} {'mb':>3} {'dev':>3} {'compile s':>9} {'update s':>9} {'steps/s':>9} "
           f"{'env%':>5} {'fwd%':>5} {'learn%':>6} {'10M min':>8} {'idle min':>8} {'load':>5} {'RSS MB':>7}")
@@ -191,10 +283,23 @@ def main(argv=None):
                   f"{r['update_s']:>9.3f} {r['sps']:>9,.0f} {100 * s['env']:>5.0f} {100 * s['forward']:>5.0f} "
                   f"{100 * s['learn']:>6.0f} {r['projected_total_min']:>8.1f} {r['projected_total_min_idle']:>8.1f} "
                   f"{r['load_avg']:>5.1f} {r['peak_rss_mb']:>7.0f}", flush=True)
+    m = ceiling(results, args.quick)
+    print(f"\nthe limit: this machine ({m['ceiling_devices']} device(s)) does {m['matmul_gflops']:.1f} GFLOP/s "
+          f"(matmul {m['matmul_n']}) and {m['memory_gb_per_s']:.1f} GB/s (stream {m['memory_mb']} MB); "
+          "per env step (XLA cost analysis, loops x trip counts):")
+    print(f"{'res':>4} {'envs':>6} {'dev':>3} {'kFLOP roll':>10} {'learn':>8} {'env':>7} {'policy':>7} {'total':>8} "
+          f"{'kB total':>8} {'obs B':>6} {'GFLOP/s':>8} {'%peak':>6} {'GB/s':>6} {'%BW':>5}")
+    for r in results:
+        f, c = r["flops_per_step"], r["ceiling"]
+        print(f"{r['resolution']:>4} {r['num_envs']:>6} {r['devices']:>3} {f['rollout'] / 1e3:>10.1f} "
+              f"{f['learn'] / 1e3:>8.1f} {f['env'] / 1e3:>7.1f} {f['policy_forward'] / 1e3:>7.1f} "
+              f"{f['total'] / 1e3:>8.1f} {r['bytes_per_step']['total'] / 1e3:>8.1f} {r['obs_bytes_per_step']:>6.0f} "
+              f"{c['train_gflops_achieved']:>8.2f} {100 * c['train_flop_fraction']:>6.1f} "
+              f"{c['train_gb_per_s_achieved']:>6.2f} {100 * c['train_bytes_fraction']:>5.1f}", flush=True)
     doc = {"benchmark": "train", "quick": args.quick, "jax": jax.__version__, "machine": platform.machine(),
            "cpus": os.cpu_count(), "devices": [str(d) for d in jax.devices()],
            "glibc_tunables": os.environ.get("GLIBC_TUNABLES"), "total_steps": args.total_steps,
-           "results": results}
+           "num_minibatches_default": default_mb, "ceiling": m, "results": results}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1))

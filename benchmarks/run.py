@@ -7,6 +7,12 @@ table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not me
 
 Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
 gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end).
+
+train runs twice, at 1 and at 2 (fake CPU) devices (``train_1dev.json``, ``train.json``); the
+summary's ``scaling`` entry holds steps/s at each device count for the same configuration and
+their ratio, the fractions of this machine's matmul / memory ceilings the training reaches (from
+``train.json``), and ``env_bytes_fraction``: the env's observation bytes per step × env steps/s
+÷ the memory bandwidth (``machine.json``) — the share of the bandwidth spent writing observations.
 """
 
 from __future__ import annotations
@@ -22,14 +28,65 @@ from gtajax.cli import UserError, fail, parse_kv
 
 DEFAULTS = {"quick": False, "out": str(RESULTS), "only": ""}
 ORDER = ("machine", "peers", "env", "render", "train")
+# the train benchmark's device counts and JSON names (the last one is train.json, the headline)
+TRAIN_RUNS = ((1, "train_1dev"), (2, "train"))
 
 
-def _command(name: str, quick: bool, out: Path) -> list[str]:
+def _commands(name: str, quick: bool, out: Path) -> list[tuple[str, list[str]]]:
+    """``[(label, argv)]``: the processes benchmark ``name`` runs (train: one per device count)."""
     py = [sys.executable, "-m", f"benchmarks.bench_{name}"]
     q = ["--quick"] if quick else []
     if name in ("machine", "peers"):
-        return py + q + ["--out", str(out)]
-    return py + q + ["--out", str(out / f"{name}.json")]
+        return [(name, py + q + ["--out", str(out)])]
+    if name == "train":
+        return [(label, py + q + ["--devices", str(n), "--out", str(out / f"{label}.json")])
+                for n, label in TRAIN_RUNS]
+    return [(name, py + q + ["--out", str(out / f"{name}.json")])]
+
+
+def _config_key(r: dict) -> tuple:
+    return tuple(r.get(k) for k in ("curriculum", "resolution", "num_envs", "num_steps", "num_minibatches",
+                                    "update_epochs", "kitchens"))
+
+
+def _obs_bytes(env: dict):
+    """The env's stored observation bytes per step (bench_env records it; else the packed pixels)."""
+    if env.get("obs_bytes_per_step"):
+        return float(env["obs_bytes_per_step"])
+    return float(env["resolution"]) ** 2 * 4 if env.get("resolution") else None
+
+
+def scaling(env, train, train_1dev, mach) -> dict:
+    """The ``scaling`` entry of the summary (see the module docstring); absent figures are None."""
+    sc: dict = {}
+    if train and train.get("results"):
+        best = max(train["results"], key=lambda x: x.get("sps", 0))
+        ones = {_config_key(r): r for r in (train_1dev or {}).get("results", []) if r.get("sps")}
+        common = [r for r in train["results"] if _config_key(r) in ones and r.get("sps")]
+        r = best if _config_key(best) in ones else (max(common, key=lambda x: x["sps"]) if common else best)
+        one = ones.get(_config_key(r))
+        sc["train_config"] = {k: r.get(k) for k in ("curriculum", "resolution", "num_envs", "num_steps",
+                                                     "num_minibatches", "update_epochs")}
+        sc["train_steps_per_s"] = {**({str(one.get("devices")): one["sps"]} if one else {}),
+                                   str(r.get("devices")): r.get("sps")}
+        sc["train_devices"] = [one["devices"] if one else None, r.get("devices")]
+        sc["train_speedup"] = r["sps"] / one["sps"] if one and r.get("sps") else None
+        c = r.get("ceiling") or {}
+        for k in ("train_flop_fraction", "train_bytes_fraction", "train_gflops_achieved", "train_gb_per_s_achieved",
+                  "matmul_gflops", "memory_gb_per_s"):
+            sc[k] = c.get(k)
+        if one and one.get("ceiling"):
+            sc["train_flop_fraction_1dev"] = one["ceiling"].get("train_flop_fraction")
+            sc["train_bytes_fraction_1dev"] = one["ceiling"].get("train_bytes_fraction")
+        sc["flops_per_step"] = r.get("flops_per_step")
+        sc["bytes_per_step"] = r.get("bytes_per_step")
+    if env:
+        sps = env.get("speedup_vs_reference", {}).get("best_jax_steps_per_s")
+        ob = _obs_bytes(env)
+        bw = (mach or {}).get("memory_gb_per_s")
+        sc["env_obs_bytes_per_step"] = ob
+        sc["env_bytes_fraction"] = ob * sps / (bw * 1e9) if ob and sps and bw else None
+    return sc
 
 
 def _load(out: Path, name: str):
@@ -38,7 +95,8 @@ def _load(out: Path, name: str):
 
 
 def summarize(out: Path) -> dict:
-    env, peers, train, mach = (_load(out, n) for n in ("env", "peers", "train", "machine"))
+    env, peers, train, train_1dev, mach = (_load(out, n) for n in ("env", "peers", "train", "train_1dev",
+                                                                 "machine"))
     s: dict = {}
     if env:
         sp = env.get("speedup_vs_reference", {})
@@ -64,7 +122,30 @@ def summarize(out: Path) -> dict:
     if mach:
         s["machine_matmul_gflops"] = mach.get("matmul_gflops")
         s["machine_memory_gb_per_s"] = mach.get("memory_gb_per_s")
+    if env or train:
+        s["scaling"] = scaling(env, train, train_1dev, mach)
     return s
+
+
+def _scaling_lines(sc: dict) -> str:
+    def f(v, fmt):
+        return format(v, fmt) if isinstance(v, (int, float)) else "n/a"
+
+    lines = []
+    if "train_steps_per_s" in sc:
+        per = ", ".join(f"{d} dev {f(v, ',.0f')}" for d, v in sc["train_steps_per_s"].items())
+        lines.append(f"train steps/s: {per}; ratio {f(sc.get('train_speedup'), '.2f')}")
+        lines.append(f"train reaches {f(sc.get('train_gflops_achieved'), '.2f')} GFLOP/s = "
+                     f"{f(100 * sc['train_flop_fraction'] if sc.get('train_flop_fraction') else None, '.1f')} % "
+                     f"of the matmul peak ({f(sc.get('matmul_gflops'), '.1f')}), "
+                     f"{f(sc.get('train_gb_per_s_achieved'), '.2f')} GB/s = "
+                     f"{f(100 * sc['train_bytes_fraction'] if sc.get('train_bytes_fraction') else None, '.1f')} % "
+                     f"of the stream bandwidth ({f(sc.get('memory_gb_per_s'), '.1f')})")
+    if "env_bytes_fraction" in sc:
+        eb = sc.get("env_bytes_fraction")
+        lines.append(f"env writes {f(sc.get('env_obs_bytes_per_step'), '.0f')} B of observation per step: "
+                     f"{f(100 * eb if eb is not None else None, '.2f')} % of the memory bandwidth")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -84,13 +165,17 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     timings = []
     for n in names:
-        t0 = time.perf_counter()
-        r = subprocess.run(_command(n, a["quick"], out))
-        timings.append({"benchmark": n, "seconds": time.perf_counter() - t0, "exit": r.returncode})
+        for label, cmd in _commands(n, a["quick"], out):
+            t0 = time.perf_counter()
+            r = subprocess.run(cmd)
+            timings.append({"benchmark": label, "seconds": time.perf_counter() - t0, "exit": r.returncode})
     summary = {"quick": a["quick"], "figures": summarize(out), "timings": timings, "machine": machine()}
     write_json("summary.json", summary, out)
     print(table(timings, ["benchmark", "seconds", "exit"]))
     print(json.dumps(summary["figures"], indent=1, default=float))
+    sc = summary["figures"].get("scaling")
+    if sc:
+        print(_scaling_lines(sc))
     return 0 if all(t["exit"] == 0 for t in timings) else 1
 
 

@@ -387,20 +387,23 @@ def start_episode(env, params, key):
 
 
 def view_at(env, params, scene, state, cell: int, yaw: int, pitch: int):
-    """(rgb, depth, classes) of ``state``'s episode (host, unbatched) seen from another pose,
-    through a no-op step of a copy of the state moved there (or ``render`` if max_steps < 2)."""
+    """(rgb, depth, classes, target mask) of ``state``'s episode (host, unbatched) seen from another
+    pose, through a no-op step of a copy of the state moved there (or ``render`` if max_steps < 2,
+    whose mask is the pixel-centre classes only)."""
     import jax
     import jax.numpy as jnp
 
     if env.config.max_steps < 2:
         from gtajax.render.frame import render
+        from gtajax.world.objects import OBJECT_CLASS_IDS
 
         f = render(scene, cell, yaw, pitch, state.placement)
-        return f.rgb, f.depth, f.classes.astype(np.uint8)
+        return f.rgb, f.depth, f.classes.astype(np.uint8), f.classes == OBJECT_CLASS_IDS[int(state.target)]
     moved = state._replace(cell=np.int32(cell), yaw=np.int32(yaw), pitch=np.int32(pitch), t=np.int32(0))
     obs, _, _, _, info = env.step_batch(jax.random.PRNGKey(0)[None], _batched(moved), jnp.full((1,), _NOOP, jnp.int32),
                                         params)
-    return np.asarray(obs["rgb"][0]), np.asarray(obs["depth"][0]), np.asarray(info["classes"][0], np.uint8)
+    mask = (np.asarray(obs["pixels"][0]) >> 31).astype(bool)
+    return np.asarray(obs["rgb"][0]), np.asarray(obs["depth"][0]), np.asarray(info["classes"][0], np.uint8), mask
 
 
 def _final_frame(env, params, scene, prev: StepRecord, state, info):
@@ -409,16 +412,11 @@ def _final_frame(env, params, scene, prev: StepRecord, state, info):
     from gtajax.env import language
     from gtajax.render import camera
     from gtajax.render.visibility import SUCCESS_DISTANCE
-    from gtajax.world.objects import OBJECT_CLASS_IDS
 
     cfg = env.config
     cell, yaw, pitch = int(info["cell"]), int(info["yaw"]), int(info["pitch"])
-    if (cell, yaw, pitch) == (prev.cell, prev.yaw, prev.pitch):
-        rgb, depth, classes = prev.rgb, prev.depth, prev.classes
-    else:
-        rgb, depth, classes = view_at(env, params, scene, state, cell, yaw, pitch)
+    rgb, depth, classes, mask = view_at(env, params, scene, state, cell, yaw, pitch)
     target = int(state.target)
-    mask = classes == OBJECT_CLASS_IDS[target]
     asked_ok = bool(info["asked"]) and bool(state.teacher)
     feedback = None
     if cfg.feedback in fb.MASK_MODES:

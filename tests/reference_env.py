@@ -69,10 +69,10 @@ POSITIONS = ("top-left", "top", "top-right", "left", "middle", "right", "bottom-
 @functools.partial(jax.jit, static_argnames=("resolution",))
 def _render_pose(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, slot_idx, colour, resolution):
     rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
-    rgbc, depth, _, _ = compose_objects(
+    rgbc, depth, _, owner = compose_objects(
         ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, Placement(slot_idx, colour)
     )
-    return rgbc, depth
+    return rgbc, depth, owner
 
 
 class Frames:
@@ -99,16 +99,19 @@ class Frames:
         the kitchen's slot positions (e.g. a test moving one slot)."""
         sc = self.scenes[k]
         pose = ((int(self.cell_offset[k]) + cell) * 4 + yaw) * NUM_PITCHES + pitch
-        rgbc, depth = _render_pose(
+        rgbc, depth, owner = _render_pose(
             self.cache_rgbc, self.cache_depth, np.int32(pose), sc.cams[cell], np.int32(yaw), np.int32(pitch),
             self.padded_slots(k, slots), np.asarray(slot_idx, np.int32), np.asarray(colour, np.int32), self.resolution,
         )
         rgbc = np.asarray(rgbc)
+        self.last_owner = np.asarray(owner)
         return unpack_rgb(rgbc), np.asarray(depth), unpack_class(rgbc)
 
     def target_mask(self, k, cell, yaw, pitch, slot_idx, colour, target, slots=None) -> np.ndarray:
-        _, _, cls = self.render(k, cell, yaw, pitch, slot_idx, colour, slots)
-        return cls == objects_lib.OBJECT_CLASS_IDS[target]
+        """The target's pixels: where the compositor's object mask names it (pixel-centre hits,
+        plus the most-covered pixel of a sub-pixel-sized target)."""
+        self.render(k, cell, yaw, pitch, slot_idx, colour, slots)
+        return self.last_owner == target
 
 
 # ------------------------------------------------------------------------------------------------
@@ -337,7 +340,7 @@ class ReferenceEnv:
 
     def _observe(self, s: RefState, answered: bool, noise_key):
         rgb, depth, cls = self.frames.render(s.kitchen, s.cell, s.yaw, s.pitch, s.slot, s.colour)
-        mask = cls == objects_lib.OBJECT_CLASS_IDS[s.target]
+        mask = self.frames.last_owner == s.target
         s.target_visible = bool(mask.any())
         obs = {
             "rgb": rgb,

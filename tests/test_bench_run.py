@@ -8,7 +8,60 @@ import os
 import subprocess
 import sys
 
-from benchmarks.run import summarize
+import math
+
+from benchmarks.run import _commands, summarize
+
+
+def _positive(x):
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def _train_result(devices, sps, num_envs=16):
+    return {"sps": sps, "num_envs": num_envs, "devices": devices, "curriculum": "semi25", "resolution": 16,
+            "num_steps": 8, "num_minibatches": 2, "update_epochs": 4, "kitchens": 1,
+            "flops_per_step": {"rollout": 5e5, "learn": 4e6, "env": 2e5, "policy_forward": 3e5, "total": 4.5e6},
+            "bytes_per_step": {"rollout": 5e5, "learn": 3e6, "env": 3e5, "policy_forward": 1e5, "total": 3.5e6},
+            "ceiling": {"matmul_gflops": 50.0, "memory_gb_per_s": 10.0,
+                        "train_gflops_achieved": 4.5e6 * sps / 1e9, "train_flop_fraction": 4.5e6 * sps / 1e9 / 50,
+                        "train_gb_per_s_achieved": 3.5e6 * sps / 1e9,
+                        "train_bytes_fraction": 3.5e6 * sps / 1e9 / 10}}
+
+
+def test_train_runs_at_one_and_two_devices(tmp_path):
+    cmds = _commands("train", True, tmp_path)
+    assert [label for label, _ in cmds] == ["train_1dev", "train"]
+    for (label, argv), n in zip(cmds, (1, 2)):
+        assert argv[argv.index("--devices") + 1] == str(n) and argv[argv.index("--out") + 1].endswith(f"{label}.json")
+        assert "--quick" in argv
+
+
+def test_summary_scaling_and_limits(tmp_path):
+    (tmp_path / "env.json").write_text(json.dumps({"resolution": 32, "obs_bytes_per_step": 4105,
+                                                   "speedup_vs_reference": {"best_jax_steps_per_s": 1e5}}))
+    (tmp_path / "machine.json").write_text(json.dumps({"matmul_gflops": 40.0, "memory_gb_per_s": 4.0}))
+    (tmp_path / "train.json").write_text(json.dumps({"results": [_train_result(2, 3000.0),
+                                                                 _train_result(2, 2000.0, 32)]}))
+    (tmp_path / "train_1dev.json").write_text(json.dumps({"results": [_train_result(1, 2000.0),
+                                                                      _train_result(1, 1800.0, 32)]}))
+    s = summarize(tmp_path)
+    assert s["train_steps_per_s"] == 3000.0  # the existing keys stay
+    sc = s["scaling"]
+    assert sc["train_steps_per_s"] == {"1": 2000.0, "2": 3000.0} and sc["train_config"]["num_envs"] == 16
+    assert math.isclose(sc["train_speedup"], 1.5)
+    for k in ("train_flop_fraction", "train_bytes_fraction", "train_gflops_achieved", "matmul_gflops",
+              "memory_gb_per_s", "env_bytes_fraction", "env_obs_bytes_per_step"):
+        assert _positive(sc[k]), k
+    assert math.isclose(sc["env_bytes_fraction"], 4105 * 1e5 / 4e9)
+    # without bench_env's obs_bytes_per_step: the packed pixels, resolution² × 4 bytes
+    (tmp_path / "env.json").write_text(json.dumps({"resolution": 32, "speedup_vs_reference":
+                                                   {"best_jax_steps_per_s": 1e5}}))
+    assert math.isclose(summarize(tmp_path)["scaling"]["env_bytes_fraction"], 32 * 32 * 4 * 1e5 / 4e9)
+    # no 1-device run: no ratio, the rest still there
+    (tmp_path / "train_1dev.json").unlink()
+    sc = summarize(tmp_path)["scaling"]
+    assert sc["train_speedup"] is None and sc["train_steps_per_s"] == {"2": 3000.0}
+    assert _positive(sc["train_flop_fraction"])
 
 
 def test_summary_from_benchmark_json(tmp_path):

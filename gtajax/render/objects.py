@@ -76,8 +76,10 @@ def compose(
       lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O].
       visible: optional bool [O]; hidden objects are skipped.
     Returns:
-      (rgbc, depth, hit_any [O]) — the composed frame and, per object, whether any pixel centre
-      shows it in the final image (after all depth tests).
+      (rgbc, depth, hit_any [O], owner [H, W]) — the composed frame; per object, whether any pixel
+      centre shows it in the final image (after all depth tests); and the object index per pixel
+      (−1 for none): the pixel-centre hits plus, for objects narrower than AA_MAX_PIXELS, the
+      pixel(s) they cover most — the object masks the env's target mask is made of.
     """
     n = tables.resolution
     ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
@@ -131,9 +133,10 @@ def compose(
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
         owner = jnp.where(hit, o, owner)
-    for sp in splats:
-        rgbc = _splat(rgbc, depth, owner, n, *sp)
     hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
+    centre_owner = owner
+    for sp in splats:
+        rgbc, owner = _splat(rgbc, depth, centre_owner, owner, n, *sp)
     return rgbc, depth, hit_any, owner
 
 
@@ -159,13 +162,16 @@ def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
     return u0, u1, v0, v1, z_min, small
 
 
-def _splat(rgbc, depth, owner, n, o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px):
-    """Blend a small object's area coverage into the SPLAT×SPLAT pixels around it.
+def _splat(rgbc, depth, centre_owner, owner, n, o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px):
+    """Blend a small object's area coverage into the SPLAT×SPLAT pixels around it, and label the
+    pixel(s) it covers most as its own in ``owner`` (the object mask).
 
     A rectangle under AA_MAX_PIXELS wide touches at most SPLAT pixels per axis, so the work is
     O(SPLAT²) per object instead of O(H·W) (it was ~40 % of the env step done per pixel).  Pixels
     the object's own centre-hits already show fully, and pixels nearer than its nearest corner
-    occlude it; the face colour per pixel is chosen as for a hit.
+    occlude it; the face colour per pixel is chosen as for a hit.  The label matters at low
+    resolution: an apple 3 m away is half a pixel at 32 px and would otherwise fall between pixel
+    centres, invisible to the teacher's mask (DESIGN.md §3: the teacher shows where it is).
     """
     p = min(SPLAT, n)
     r0 = jnp.clip(jnp.floor(v0), 0, n - p).astype(jnp.int32)
@@ -175,14 +181,16 @@ def _splat(rgbc, depth, owner, n, o, u0, u1, v0, v1, z_min, small, cn, rn, col_p
     cov_r = jnp.clip(jnp.minimum(v1, rows + 1) - jnp.maximum(v0, rows), 0.0, 1.0)
     cov_c = jnp.clip(jnp.minimum(u1, cols + 1) - jnp.maximum(u0, cols), 0.0, 1.0)
     sl = lambda a: jax.lax.dynamic_slice(a, (r0, c0), (p, p))  # noqa: E731
-    d_p, own_p, px0 = sl(depth), sl(owner), sl(rgbc)
+    d_p, own_p, px0 = sl(depth), sl(centre_owner), sl(rgbc)
     cn_p = jax.lax.dynamic_slice(cn, (c0,), (p,))
     rn_p = jax.lax.dynamic_slice(rn, (r0,), (p,))
     colp = jax.lax.dynamic_slice(col_px, (c0,), (p,))
     rowp = jax.lax.dynamic_slice(row_px, (r0,), (p,))
     px = jnp.where(cn_p[None, :] > rn_p[:, None], colp[None, :], rowp[:, None])
     w = jnp.where(small & (z_min < d_p) & (own_p != o), cov_r[:, None] * cov_c[None, :], 0.0)
-    return jax.lax.dynamic_update_slice(rgbc, _blend(px0, px, w), (r0, c0))
+    label = (w > 0) & (w >= 0.5 * jnp.max(w))
+    owner = jax.lax.dynamic_update_slice(owner, jnp.where(label, o, sl(owner)), (r0, c0))
+    return jax.lax.dynamic_update_slice(rgbc, _blend(px0, px, w), (r0, c0)), owner
 
 
 def _blend(rgbc, px, w):
