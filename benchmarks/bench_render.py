@@ -38,7 +38,7 @@ import numpy as np
 
 from gtajax.render import camera
 from gtajax.render import packed
-from gtajax.render.frame import compose_objects, ray_tables, static_cached, static_direct
+from gtajax.render.frame import compose_objects, ray_tables, static_cached, static_direct, target_mask
 from gtajax.render.objects import compose
 from gtajax.scene import build_scene
 from gtajax.world import objects
@@ -117,7 +117,8 @@ def cached_frame_fn(resolution: int, variant: str = "full"):
             return rgbc, depth
         if variant == "packed":  # the env's hot-path format: one fenced uint32 per pixel
             rgbc, depth, _, owner = compose_objects(tables, rgbc, depth, cams[cell], yaw, pitch, slots, placement)
-            return packed.materialize(packed.pack_frame(rgbc, depth, owner == 0))
+            mask = target_mask(tables, depth, owner, cams[cell], yaw, pitch, slots, placement, 0)
+            return packed.materialize(packed.pack_frame(rgbc, depth, mask))
         lo, hi = object_boxes(slots, placement)
         rgb = object_colours(placement)
         cls = jnp.asarray(objects.OBJECT_CLASS_IDS)

@@ -19,6 +19,8 @@ baseline   a Baseline run folder: γ = 10 % of its average decrease in uncertain
            actions (both seen, teacher absent), the paper's rule (§IV-A)
 gamma      fixed γ when no baseline is given (default 2.0, the paper's value)
 greedy     ``true``: take the most likely action instead of sampling
+random     ``true``: replace the run's policy by the uniform random one over its actions (the
+           "random policy" reference of the learning target; the run gives the action set)
 seed       evaluation seed (default 0)
 out        where to write eval.json (default ``<run>/eval.json``)
 quiet      no progress bar
@@ -36,7 +38,7 @@ import time
 from gtajax.cli import UserError, fail, git_commit, parse_kv
 
 DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
-            "gamma": 2.0, "greedy": False, "seed": 0, "out": "", "quiet": False, "chunk": 50}
+            "gamma": 2.0, "greedy": False, "random": False, "seed": 0, "out": "", "quiet": False, "chunk": 50}
 ALL_SPLITS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
 
 
@@ -242,6 +244,13 @@ def run(a: dict) -> dict:
     if a["episodes"] <= 0:
         raise UserError(f"episodes must be a positive integer, got {a['episodes']}")
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
+    if a["random"]:
+        if a["greedy"]:
+            raise UserError("random=true and greedy=true exclude each other")
+        import numpy as np
+
+        # zero policy head: equal logits, so sampling is uniform over the run's actions
+        params = dict(params, pi={k: np.zeros_like(v) for k, v in params["pi"].items()})
     splits = ALL_SPLITS if a["splits"] == "all" else tuple(s.strip() for s in a["splits"].split(","))
     from gtajax.env.splits import check_split
 
@@ -277,6 +286,7 @@ def run(a: dict) -> dict:
             results.append(evaluate_split(cfg, params, pcfg, ecfg, split, tp, a["episodes"], gamma, feedback,
                                           a["greedy"], a["seed"], a["chunk"], bar(label)))
     report = {"run": os.path.abspath(a["run"]), "curriculum": cfg.curriculum, "train_seed": cfg.seed,
+              "policy": "uniform random" if a["random"] else "trained",
               "trained_steps": meta.get("env_steps"), "eval": {k: v for k, v in a.items()},
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
               "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
@@ -289,7 +299,8 @@ def run(a: dict) -> dict:
         os.replace(tmp, out)
     except OSError as e:
         raise UserError(f"cannot write {out!r}: {e.strerror}") from None
-    print(f"# {cfg.curriculum} ({a['run']}), γ = {gamma:.3g} [{gamma_source}]")
+    who = "uniform random policy over the actions of" if a["random"] else ""
+    print(f"# {who} {cfg.curriculum} ({a['run']}), γ = {gamma:.3g} [{gamma_source}]".replace("#  ", "# "))
     print(format_tables(results))
     print(f"wrote {out}")
     return report

@@ -45,7 +45,7 @@ import numpy as np
 
 from gtajax.env import language
 from gtajax.env.feedback import perturb_mask
-from gtajax.render.frame import compose_objects, ray_tables, static_cached
+from gtajax.render.frame import compose_objects, ray_tables, static_cached, target_mask
 from gtajax.render.shading import unpack_class, unpack_rgb
 from gtajax.world import objects as objects_lib
 from gtajax.world.placement import Placement
@@ -69,10 +69,12 @@ POSITIONS = ("top-left", "top", "top-right", "left", "middle", "right", "bottom-
 @functools.partial(jax.jit, static_argnames=("resolution",))
 def _render_pose(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, slot_idx, colour, resolution):
     rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
-    rgbc, depth, _, owner = compose_objects(
-        ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, Placement(slot_idx, colour)
-    )
-    return rgbc, depth, owner
+    pl = Placement(slot_idx, colour)
+    rgbc, depth, _, owner = compose_objects(ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, pl)
+    # the object mask per category (pixel-centre hits + a sub-pixel object's centre pixel)
+    masks = jax.vmap(lambda t: target_mask(ray_tables(resolution), depth, owner, cam, yaw, pitch, slots, pl, t))(
+        jnp.arange(objects_lib.NUM_CATEGORIES))
+    return rgbc, depth, masks
 
 
 class Frames:
@@ -99,19 +101,19 @@ class Frames:
         the kitchen's slot positions (e.g. a test moving one slot)."""
         sc = self.scenes[k]
         pose = ((int(self.cell_offset[k]) + cell) * 4 + yaw) * NUM_PITCHES + pitch
-        rgbc, depth, owner = _render_pose(
+        rgbc, depth, masks = _render_pose(
             self.cache_rgbc, self.cache_depth, np.int32(pose), sc.cams[cell], np.int32(yaw), np.int32(pitch),
             self.padded_slots(k, slots), np.asarray(slot_idx, np.int32), np.asarray(colour, np.int32), self.resolution,
         )
         rgbc = np.asarray(rgbc)
-        self.last_owner = np.asarray(owner)
+        self.last_masks = np.asarray(masks)  # bool [7, H, W]
         return unpack_rgb(rgbc), np.asarray(depth), unpack_class(rgbc)
 
     def target_mask(self, k, cell, yaw, pitch, slot_idx, colour, target, slots=None) -> np.ndarray:
-        """The target's pixels: where the compositor's object mask names it (pixel-centre hits,
-        plus the most-covered pixel of a sub-pixel-sized target)."""
+        """The target's pixels: the project's object mask (pixel-centre hits, plus the centre
+        pixel of a sub-pixel-sized target)."""
         self.render(k, cell, yaw, pitch, slot_idx, colour, slots)
-        return self.last_owner == target
+        return self.last_masks[target]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -340,7 +342,7 @@ class ReferenceEnv:
 
     def _observe(self, s: RefState, answered: bool, noise_key):
         rgb, depth, cls = self.frames.render(s.kitchen, s.cell, s.yaw, s.pitch, s.slot, s.colour)
-        mask = self.frames.last_owner == s.target
+        mask = self.frames.last_masks[s.target]
         s.target_visible = bool(mask.any())
         obs = {
             "rgb": rgb,

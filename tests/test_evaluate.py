@@ -124,6 +124,19 @@ def test_cli_writes_eval_json(runs, tmp_path):
     assert "| present | both_seen |" in r.stdout
 
 
+def test_random_policy_reference(runs, tmp_path):
+    """random=true: the uniform policy over the run's 7 actions, so ≈ 1/7 of all steps are Asks."""
+    out = tmp_path / "eval_random.json"
+    r = subprocess.run([sys.executable, "-m", "gtajax.evaluate", f"run={runs['feedback']}", "episodes=40",
+                        "splits=both_seen", "teacher=present", "random=true", f"out={out}", "quiet=true"],
+                       env=ENV, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(out.read_text())
+    assert rep["policy"] == "uniform random" and "uniform random policy" in r.stdout
+    (res,) = rep["results"]
+    assert 9.0 < res["metrics"]["ask_pct"] < 20.0, res["metrics"]["ask_pct"]
+
+
 @pytest.mark.parametrize("args, message", [
     (["run=/nonexistent/run"], "does not exist"),
     (["run={empty}"], "has no checkpoint"),
@@ -132,6 +145,7 @@ def test_cli_writes_eval_json(runs, tmp_path):
     (["run={baseline}", "noise=true"], "segmentation-trained"),
     (["run={feedback}", "episodes=0"], "positive"),
     (["run={feedback}", "colour=red"], "unknown key"),
+    (["run={feedback}", "random=true", "greedy=true"], "exclude"),
 ])
 def test_bad_input_one_line(runs, tmp_path, args, message):
     empty = tmp_path / "empty"

@@ -317,7 +317,8 @@ def test_bad_input_one_line_exit_2(tmp_path):
         "metrics": ([f"metrics={tmp_path / 'missing'}"], "metrics file"),
     }
     envv = dict(os.environ, JAX_PLATFORMS="cpu")
-    procs = {name: subprocess.Popen([sys.executable, "-m", "gtajax.replay", *args, f"out={tmp_path / 'x.rrd'}"]
+    # one output path per process: they run at once, and each probes its path's writability
+    procs = {name: subprocess.Popen([sys.executable, "-m", "gtajax.replay", *args, f"out={tmp_path / (name + '.rrd')}"]
                                     if not any(a.startswith("out=") for a in args) else
                                     [sys.executable, "-m", "gtajax.replay", *args],
                                     cwd=ROOT, env=envv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -329,7 +330,7 @@ def test_bad_input_one_line_exit_2(tmp_path):
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, stderr)
         assert cases[name][1] in lines[0], (name, lines[0])
         assert "Traceback" not in stderr
-        assert not (tmp_path / "x.rrd").exists()
+        assert not (tmp_path / f"{name}.rrd").exists() and not (tmp_path / f"{name}.rrd.tmp").exists()
 
 
 @pytest.mark.parametrize("feedback", ["language"])  # binary: +25 s of compile; see the unit test below

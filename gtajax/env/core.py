@@ -37,7 +37,7 @@ from gtajax.env import language
 from gtajax.env.bank import Bank, build_bank
 from gtajax.env.splits import check_split, split_categories, split_kitchens
 from gtajax.render import camera, packed
-from gtajax.render.frame import compose_objects, ray_tables
+from gtajax.render.frame import compose_objects, ray_tables, target_mask
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.world import objects
 from gtajax.world.placement import Placement, object_centres, sample_placement
@@ -208,10 +208,12 @@ class ObjectNavEnv:
         pose = (state.cell * camera.NUM_YAWS + state.yaw) * camera.NUM_PITCHES + state.pitch
         rgbc = b.cache_rgbc[pose].reshape(n, n)
         depth = b.cache_depth[pose].reshape(n, n)
-        rgbc, depth, _, owner = compose_objects(
-            ray_tables(n), rgbc, depth, b.cams[state.cell], state.yaw, state.pitch, b.slots[state.kitchen], state.placement
-        )
-        px = packed.materialize(packed.pack_frame(rgbc, depth, owner == state.target))
+        cam, slots = b.cams[state.cell], b.slots[state.kitchen]
+        rgbc, depth, _, owner = compose_objects(ray_tables(n), rgbc, depth, cam, state.yaw, state.pitch, slots,
+                                                state.placement)
+        mask = target_mask(ray_tables(n), depth, owner, cam, state.yaw, state.pitch, slots, state.placement,
+                           state.target)
+        px = packed.materialize(packed.pack_frame(rgbc, depth, mask))
         if not with_classes:
             return px, None
         return px, packed.materialize((rgbc >> 24).astype(jnp.uint8))

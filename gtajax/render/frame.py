@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.objects import RayTables, compose
+from gtajax.render.objects import RayTables, compose, subpixel_label
 from gtajax.render.shading import unpack_class, unpack_rgb
 from gtajax.render.static import pose_rays, render_rays
 from gtajax.world import objects
@@ -46,6 +46,14 @@ def compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement: Plac
     rgb = object_colours(placement)
     cls = jnp.asarray(objects.OBJECT_CLASS_IDS)
     return compose(tables, rgbc, depth, cam, yaw, pitch, lo, hi, rgb, cls, visible=shown)
+
+
+def target_mask(tables, depth, owner, cam, yaw, pitch, slots, placement: Placement, target):
+    """bool [H, W]: the pixels showing object ``target`` — its pixel-centre hits (``owner`` from
+    :func:`compose_objects`) plus, when it is narrower than 2.5 px, the pixel holding its projected
+    centre unless something nearer covers it (what the teacher's mask and success are made of)."""
+    lo, hi = object_boxes(slots, placement)
+    return (owner == target) | subpixel_label(tables, depth, cam, yaw, pitch, lo[target], hi[target])
 
 
 def static_direct(static, cam, yaw, pitch, resolution: int):

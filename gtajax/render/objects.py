@@ -10,14 +10,16 @@ test of a box then splits into a per-column interval and a per-row interval,
 so each object costs a handful of operations per pixel on top of O(H + W) work — an exact
 intersection, no sampling.  The depth test against the frame's current depth composes objects
 in any order.  Small objects also leave their area coverage in the colour (anti-aliasing), so a
-target a pixel wide still changes the image even where no pixel centre hits it.
+target a pixel wide still changes the image even where no pixel centre hits it, and
+:func:`subpixel_label` gives such an object the pixel holding its projected centre, so the
+teacher's mask can show it (a per-pixel splat after the loop, via dynamic slices, was tried: the
+batched scatter made the frame 2.5× slower).
 """
 
 from __future__ import annotations
 
 import functools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -25,7 +27,6 @@ from gtajax.render import camera
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
-SPLAT = 4  # pixels per axis a rectangle narrower than AA_MAX_PIXELS can touch
 
 
 class RayTables:
@@ -54,6 +55,12 @@ def _slab(lo, hi, d):
     return near, far
 
 
+def _coverage(a, b, n):
+    """Fraction of each of ``n`` unit pixel intervals [i, i+1) covered by [a, b]."""
+    i = jnp.arange(n, dtype=jnp.float32)
+    return jnp.clip(jnp.minimum(b, i + 1) - jnp.maximum(a, i), 0.0, 1.0)
+
+
 def compose(
     tables: RayTables,
     rgbc,
@@ -76,10 +83,8 @@ def compose(
       lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O].
       visible: optional bool [O]; hidden objects are skipped.
     Returns:
-      (rgbc, depth, hit_any [O], owner [H, W]) — the composed frame; per object, whether any pixel
-      centre shows it in the final image (after all depth tests); and the object index per pixel
-      (−1 for none): the pixel-centre hits plus, for objects narrower than AA_MAX_PIXELS, the
-      pixel(s) they cover most — the object masks the env's target mask is made of.
+      (rgbc, depth, hit_any [O]) — the composed frame and, per object, whether any pixel centre
+      shows it in the final image (after all depth tests).
     """
     n = tables.resolution
     ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
@@ -93,7 +98,9 @@ def compose(
     ct, st = jnp.cos(th), jnp.sin(th)
     num = lo.shape[0]
     owner = jnp.full((n, n), -1, jnp.int32)
-    splats = []  # per small object: its few-pixel footprint, blended after all depth tests
+    # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
+    aa_w = jnp.zeros((n, n), jnp.float32)
+    aa_px = rgbc
     for o in range(num):
         rel_lo = lo[o] - cam
         rel_hi = hi[o] - cam
@@ -126,18 +133,49 @@ def compose(
             hit = hit & visible[o]
         px = jnp.where(cn[None, :] > rn[:, None], col_px[None, :], row_px[:, None])
         if antialias:
-            u0, u1, v0, v1, z_min, small = _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
+            cov_r, cov_c, z_min = _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
             if visible is not None:
-                small = small & visible[o]
-            splats.append((o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px))
+                cov_r = jnp.where(visible[o], cov_r, 0.0)
+            w = jnp.where(z_min < depth, cov_r[:, None] * cov_c[None, :], 0.0)
+            better = w > aa_w
+            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
+            aa_px = jnp.where(better, px, aa_px)
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
         owner = jnp.where(hit, o, owner)
+    if antialias:
+        rgbc = _blend(rgbc, aa_px, aa_w)
     hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
-    centre_owner = owner
-    for sp in splats:
-        rgbc, owner = _splat(rgbc, depth, centre_owner, owner, n, *sp)
     return rgbc, depth, hit_any, owner
+
+
+def _camera_box(tables, cam, yaw, lo, hi):
+    """A world box in camera-aligned coordinates: (lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi)."""
+    ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
+    sg_r = jnp.asarray(camera.RIGHT_SIGN, jnp.float32)[yaw]
+    ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
+    sg_f = jnp.asarray(camera.FORWARD_SIGN, jnp.float32)[yaw]
+    rel_lo, rel_hi = lo - cam, hi - cam
+    a, b = sg_r * rel_lo[ax_r], sg_r * rel_hi[ax_r]
+    c, d = sg_f * rel_lo[ax_f], sg_f * rel_hi[ax_f]
+    return jnp.minimum(a, b), jnp.maximum(a, b), jnp.minimum(c, d), jnp.maximum(c, d), rel_lo[1], rel_hi[1]
+
+
+def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
+    """bool [H, W]: the pixel holding the projected centre of a box narrower than AA_MAX_PIXELS,
+    when nothing nearer than the box's nearest corner covers that pixel (``depth`` is the final
+    frame's).  Pixel-centre hits can miss such a box entirely (an apple 3 m away is half a pixel
+    at 32 px); with this pixel added, its object mask is never empty while it is in view.
+    O(H + W) plus two ops per pixel, for one box (the env labels its target only)."""
+    n = tables.resolution
+    th = jnp.asarray(tables.pitch)[pitch]
+    box = _camera_box(tables, cam, yaw, lo, hi)
+    u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.cos(th), jnp.sin(th))
+    r = jnp.floor((v0 + v1) / 2).astype(jnp.int32)
+    c = jnp.floor((u0 + u1) / 2).astype(jnp.int32)
+    idx = jnp.arange(n, dtype=jnp.int32)
+    at = ((idx == r) & small)[:, None] & (idx == c)[None, :]
+    return at & (z_min < depth)
 
 
 def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
@@ -162,35 +200,17 @@ def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
     return u0, u1, v0, v1, z_min, small
 
 
-def _splat(rgbc, depth, centre_owner, owner, n, o, u0, u1, v0, v1, z_min, small, cn, rn, col_px, row_px):
-    """Blend a small object's area coverage into the SPLAT×SPLAT pixels around it, and label the
-    pixel(s) it covers most as its own in ``owner`` (the object mask).
+def _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
+    """Separable pixel coverage (rows [H], columns [W]) of a box narrower than AA_MAX_PIXELS.
 
-    A rectangle under AA_MAX_PIXELS wide touches at most SPLAT pixels per axis, so the work is
-    O(SPLAT²) per object instead of O(H·W) (it was ~40 % of the env step done per pixel).  Pixels
-    the object's own centre-hits already show fully, and pixels nearer than its nearest corner
-    occlude it; the face colour per pixel is chosen as for a hit.  The label matters at low
-    resolution: an apple 3 m away is half a pixel at 32 px and would otherwise fall between pixel
-    centres, invisible to the teacher's mask (DESIGN.md §3: the teacher shows where it is).
+    The box's 8 corners (camera-aligned coordinates) are projected; the coverage of their
+    bounding rectangle is zero unless the box is in front of the camera and small.  Returns also
+    the nearest corner depth for the depth test.
     """
-    p = min(SPLAT, n)
-    r0 = jnp.clip(jnp.floor(v0), 0, n - p).astype(jnp.int32)
-    c0 = jnp.clip(jnp.floor(u0), 0, n - p).astype(jnp.int32)
-    rows = r0.astype(jnp.float32) + jnp.arange(p, dtype=jnp.float32)
-    cols = c0.astype(jnp.float32) + jnp.arange(p, dtype=jnp.float32)
-    cov_r = jnp.clip(jnp.minimum(v1, rows + 1) - jnp.maximum(v0, rows), 0.0, 1.0)
-    cov_c = jnp.clip(jnp.minimum(u1, cols + 1) - jnp.maximum(u0, cols), 0.0, 1.0)
-    sl = lambda a: jax.lax.dynamic_slice(a, (r0, c0), (p, p))  # noqa: E731
-    d_p, own_p, px0 = sl(depth), sl(centre_owner), sl(rgbc)
-    cn_p = jax.lax.dynamic_slice(cn, (c0,), (p,))
-    rn_p = jax.lax.dynamic_slice(rn, (r0,), (p,))
-    colp = jax.lax.dynamic_slice(col_px, (c0,), (p,))
-    rowp = jax.lax.dynamic_slice(row_px, (r0,), (p,))
-    px = jnp.where(cn_p[None, :] > rn_p[:, None], colp[None, :], rowp[:, None])
-    w = jnp.where(small & (z_min < d_p) & (own_p != o), cov_r[:, None] * cov_c[None, :], 0.0)
-    label = (w > 0) & (w >= 0.5 * jnp.max(w))
-    owner = jax.lax.dynamic_update_slice(owner, jnp.where(label, o, sl(owner)), (r0, c0))
-    return jax.lax.dynamic_update_slice(rgbc, _blend(px0, px, w), (r0, c0)), owner
+    n = tables.resolution
+    u0, u1, v0, v1, z_min, small = _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
+    cov_r = jnp.where(small, _coverage(v0, v1, n), 0.0)
+    return cov_r, _coverage(u0, u1, n), z_min
 
 
 def _blend(rgbc, px, w):
