@@ -100,6 +100,8 @@ def _stat(values):
 def _cell(s, scale=100.0, digits=1):
     if s is None:
         return "–"
+    if s["n"] == 1:  # one seed: no spread to show
+        return f"{s['mean'] * scale:.{digits}f}"
     return f"{s['mean'] * scale:.{digits}f} ± {s['std'] * scale:.{digits}f}"
 
 
@@ -136,7 +138,8 @@ def collect(a, methods, noise_for=()):
 def _header(n, title, a, cmd):
     return [f"# Table {n}: {title}", "", f"Command: `{cmd}`  ", f"Commit: `{git_commit()}`  ",
             f"Seeds: {a['seeds']}, {a['total_steps']:,} training steps each, {a['episodes']} evaluation episodes per "
-            "kitchen and object. gtajax: mean ± std over seeds; paper: the published number.", ""]
+            "kitchen and object. gtajax: mean ± std over seeds (a bare number: one seed); paper: the published "
+            "number in brackets; – : no finished run yet.", ""]
 
 
 def table1(a, reps, cmd):

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gtajax.render.frame import compose_objects, ray_tables, static_cached
+from gtajax.render.frame import compose_objects, ray_tables, static_cached, target_mask
 from gtajax.scene import build_scene
 from gtajax.world.placement import Placement
 
@@ -26,9 +26,10 @@ cams, slots = jnp.asarray(sc.cams), jnp.asarray(sc.slots)
 @jax.jit
 def masks(pose, slot_idx):
     rgbc, depth = static_cached(sc.cache_rgbc, sc.cache_depth, pose, res)
-    _, _, hit, owner = compose_objects(tab, rgbc, depth, cams[pose // 16], (pose // 4) % 4, pose % 4, slots,
-                                       Placement(slot_idx, jnp.zeros(7, jnp.int32)))
-    return hit, jax.vmap(lambda o: (owner == o).any())(jnp.arange(7))
+    cam, yaw, pitch = cams[pose // 16], (pose // 4) % 4, pose % 4
+    pl = Placement(slot_idx, jnp.zeros(7, jnp.int32))
+    _, depth, hit, owner = compose_objects(tab, rgbc, depth, cam, yaw, pitch, slots, pl)
+    return hit, jax.vmap(lambda o: target_mask(tab, depth, owner, cam, yaw, pitch, slots, pl, o).any())(jnp.arange(7))
 
 
 rng = np.random.default_rng(0)
