@@ -47,4 +47,4 @@ print(f"{kitchen}, {res} px, {n} random placements and poses")
 for lo, hi in ((0, 1), (1, 2), (2, 3), (3, 99)):
     m = iv & (dist >= lo) & (dist < hi)
     print(f"slot in view, {lo}–{hi} m: {m.sum():5d} cases; mask non-empty: pixel centres {hit[m].mean():.2f}, "
-          f"with the coverage label {lab[m].mean():.2f}")
+          f"with the centre-pixel label {lab[m].mean():.2f}")
