@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 ENV = dict(os.environ, GTAJAX_NO_REEXEC="1")
-TINY = ["num_envs=8", "num_steps=8", "resolution=16", "kitchens=[kitchen_06]", "total_steps=512", "quiet=true",
+TINY = ["num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16", "kitchens=[kitchen_06]", "total_steps=512", "quiet=true",
         "max_episode_steps=40"]
 
 

@@ -331,7 +331,9 @@ class Trainer:
     def place(self, state_np: TrainState) -> TrainState:
         """Host arrays -> device arrays with the trainer's shardings (every process passes the
         same global arrays; each keeps the shards of its own devices)."""
-        return jax.tree.map(global_array, state_np, self.state_sharding)
+        # state_sharding is a prefix of the state (one sharding per field): map over it
+        return jax.tree.map(lambda sh, sub: jax.tree.map(lambda x: global_array(x, sh), sub),
+                            self.state_sharding, state_np, is_leaf=lambda x: isinstance(x, NamedSharding))
 
 
 def global_array(x, sharding):
