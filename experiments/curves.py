@@ -17,7 +17,7 @@ import json
 import os
 import sys
 
-from gtajax.cli import UserError, fail, git_commit, parse_kv
+from gtajax.cli import UserError, git_commit, run_cli
 
 DEFAULTS = {"runs": "", "marks": "500000,1000000,2000000,5000000,10000000", "window": 5, "out": ""}
 COLUMNS = (("sr", "SR", 3), ("mean_length", "length", 1), ("entropy", "entropy", 2))
@@ -74,27 +74,24 @@ def table(runs: list[tuple[str, list[dict]]], marks: list[int], window: int) -> 
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(x in ("-h", "--help") for x in argv):
-        print(__doc__)
-        return 0
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv))
+
+
+def _run(a: dict, argv: list[str]) -> int:
+    specs = [s for s in str(a["runs"]).split(",") if s]
+    if not specs:
+        raise UserError("runs= is required: comma-separated run folders or metrics .jsonl files")
     try:
-        a = parse_kv(argv, DEFAULTS)
-        specs = [s for s in str(a["runs"]).split(",") if s]
-        if not specs:
-            raise UserError("runs= is required: comma-separated run folders or metrics .jsonl files")
-        try:
-            marks = [int(float(m)) for m in str(a["marks"]).split(",") if m]
-        except ValueError:
-            raise UserError(f"marks={a['marks']!r}: expected comma-separated step counts") from None
-        if int(a["window"]) < 1:
-            raise UserError(f"window={a['window']!r}: must be a positive integer")
-        runs = []
-        for s in specs:
-            name, _, path = s.rpartition("=") if "=" in s else (None, "", s)
-            runs.append((name or os.path.basename(os.path.normpath(path)).removesuffix(".jsonl"), read_rows(path)))
-    except UserError as e:
-        fail(str(e))
+        marks = [int(float(m)) for m in str(a["marks"]).split(",") if m]
+    except ValueError:
+        raise UserError(f"marks={a['marks']!r}: expected comma-separated step counts") from None
+    if int(a["window"]) < 1:
+        raise UserError(f"window={a['window']!r}: must be a positive integer")
+    runs = []
+    for s in specs:
+        name, _, path = s.rpartition("=") if "=" in s else (None, "", s)
+        runs.append((name or os.path.basename(os.path.normpath(path)).removesuffix(".jsonl"), read_rows(path)))
     md = table(runs, marks, int(a["window"]))
     print(md)
     if a["out"]:

@@ -13,6 +13,12 @@ Keys: ``table`` (1, 2, 3, 4 or all), ``seeds`` (default 3), ``total_steps`` (def
 ``experiments/runs``), ``results`` (default ``experiments/results``), ``train_args`` (extra
 ``key=value`` pairs for training, space separated), ``only_report`` (write the tables from what
 exists, train nothing).
+
+Run folders are not committed; every evaluation report a table uses is archived (without its
+per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json``, and an archived report
+stands in for a run that is not there — so a fresh clone rewrites the tables from the committed
+reports, and trains only what is missing.  A Baseline's archived report also gives γ for the other
+methods of its seed (10 % of its average Δλ over all actions, both seen, teacher absent).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import sys
 import time
 
 from experiments import paper
-from gtajax.cli import UserError, fail, git_commit, parse_kv
+from gtajax.cli import UserError, git_commit, run_cli
 
 DEFAULTS = {"table": "all", "seeds": 3, "total_steps": 10_000_000, "episodes": 100, "runs": "experiments/runs",
             "results": "experiments/results", "train_args": "", "only_report": False}
@@ -67,25 +73,66 @@ def ensure_run(a, method, seed) -> str:
     return d
 
 
+def _archived(a, method, seed, noise=False) -> str:
+    """Where an evaluation report is kept under ``results`` (committed: run folders are not)."""
+    return os.path.join(a["results"], "evals", f"{method}-s{seed}{'-noisy' if noise else ''}.json")
+
+
+def _matching(path, want) -> dict | None:
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        rep = json.load(f)
+    return rep if all(rep.get("eval", {}).get(k) == v for k, v in want.items()) else None
+
+
+def _archive(a, method, seed, noise, rep) -> dict:
+    path = _archived(a, method, seed, noise)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    # the per-episode records stay in the run folder (megabytes); the metrics are what tables use
+    slim = dict(rep, results=[{k: v for k, v in r.items() if k != "records"} for r in rep["results"]])
+    with open(path + ".tmp", "w") as f:
+        json.dump(slim, f)
+    os.replace(path + ".tmp", path)
+    return rep
+
+
+def _gamma_arg(a, seed) -> str:
+    """γ for evaluating seed ``seed`` (§IV-A): from the Baseline run of that seed when it is here,
+    else from its archived report (10 % of its average Δλ over all actions, both seen, teacher
+    absent — the same episodes ``baseline=`` would evaluate), else the Baseline is trained."""
+    d = _run_dir(a, "baseline", seed)
+    if not _finished(d):
+        rep = _matching(_archived(a, "baseline", seed), {"episodes": a["episodes"], "noise": False})
+        rows = [r for r in (rep or {}).get("results", []) if r["split"] == "both_seen" and not r["teacher_present"]]
+        if rows and rows[0]["metrics"].get("all_dlambda") is not None:
+            return f"gamma={0.1 * rows[0]['metrics']['all_dlambda']!r}"
+    return f"baseline={ensure_run(a, 'baseline', seed)}"
+
+
 def ensure_eval(a, method, seed, noise=False) -> dict:
+    """The run's evaluation report: the run folder's when it matches the settings, else the archived
+    copy under ``results/evals/`` (what a fresh clone has), else evaluate now.  Every report used is
+    archived, so the tables can be rewritten from a clone without the run folders."""
     d = _run_dir(a, method, seed)
     name = "eval_noisy.json" if noise else "eval.json"
     path = os.path.join(d, name)
     want = {"episodes": a["episodes"], "noise": noise}
-    if os.path.exists(path):
-        with open(path) as f:
-            rep = json.load(f)
-        if all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
-            return rep
+    rep = _matching(path, want)
+    if rep is not None:
+        return _archive(a, method, seed, noise, rep)
+    rep = _matching(_archived(a, method, seed, noise), want)
+    if rep is not None and (a["only_report"] or not _finished(d)):
+        return rep
     if a["only_report"]:
         raise FileNotFoundError(path)
     cmd = [sys.executable, "-m", "gtajax.evaluate", f"run={d}", f"episodes={a['episodes']}", f"out={path}",
            "quiet=true", f"noise={'true' if noise else 'false'}"]
     if method != "baseline":
-        cmd.append(f"baseline={ensure_run(a, 'baseline', seed)}")
+        cmd.append(_gamma_arg(a, seed))
     _sh(cmd)
     with open(path) as f:
-        return json.load(f)
+        return _archive(a, method, seed, noise, json.load(f))
 
 
 def _stat(values):
@@ -114,22 +161,30 @@ def _metric(reports, split, teacher, key):
     return _stat(out)
 
 
+def _report(a, method, seed, noise=False) -> dict:
+    """An archived report stands in for a run that is not here (nothing is retrained for it)."""
+    if not _finished(_run_dir(a, method, seed)):
+        rep = _matching(_archived(a, method, seed, noise), {"episodes": a["episodes"], "noise": noise})
+        if rep is not None:
+            return rep
+    ensure_run(a, method, seed)
+    return ensure_eval(a, method, seed, noise)
+
+
 def collect(a, methods, noise_for=()):
     reps = {}
     for m in methods:
         reps[m] = []
         for s in range(a["seeds"]):
             try:
-                ensure_run(a, m, s)
-                reps[m].append(ensure_eval(a, m, s))
+                reps[m].append(_report(a, m, s))
             except FileNotFoundError:
                 pass
     for m in noise_for:
         reps[m + "+noise"] = []
         for s in range(a["seeds"]):
             try:
-                ensure_run(a, m, s)
-                reps[m + "+noise"].append(ensure_eval(a, m, s, noise=True))
+                reps[m + "+noise"].append(_report(a, m, s, noise=True))
             except FileNotFoundError:
                 pass
     return reps
@@ -211,30 +266,27 @@ def table4(a, reps, cmd):
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(x in ("-h", "--help") for x in argv):
-        print(__doc__)
-        return 0
-    try:
-        a = parse_kv(argv, DEFAULTS)
-        tables = (1, 2, 3, 4) if a["table"] == "all" else (int(a["table"]),) if a["table"] in ("1", "2", "3", "4") else None
-        if not tables:
-            raise UserError(f"table={a['table']!r}; allowed: 1, 2, 3, 4, all")
-        cmd = "python -m experiments.tables " + " ".join(argv)
-        os.makedirs(a["results"], exist_ok=True)
-        t0 = time.time()
-        for n in tables:
-            reps = collect(a, TABLE_METHODS[n], noise_for=("feedback",) if n == 4 else ())
-            lines, data = {1: table1, 2: table2, 3: table3, 4: table4}[n](a, reps, cmd)
-            md = os.path.join(a["results"], f"table{n}.md")
-            with open(md, "w") as f:
-                f.write("\n".join(lines) + "\n")
-            with open(os.path.join(a["results"], f"table{n}.json"), "w") as f:
-                json.dump({"command": cmd, "commit": git_commit(), "settings": a, "data": data}, f, indent=1)
-            print(f"wrote {md}")
-        print(f"done in {(time.time() - t0) / 60:.1f} min")
-    except UserError as e:
-        fail(str(e))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv))
+
+
+def _run(a: dict, argv: list[str]) -> int:
+    tables = (1, 2, 3, 4) if a["table"] == "all" else (int(a["table"]),) if a["table"] in ("1", "2", "3", "4") else None
+    if not tables:
+        raise UserError(f"table={a['table']!r}; allowed: 1, 2, 3, 4, all")
+    cmd = "python -m experiments.tables " + " ".join(argv)
+    os.makedirs(a["results"], exist_ok=True)
+    t0 = time.time()
+    for n in tables:
+        reps = collect(a, TABLE_METHODS[n], noise_for=("feedback",) if n == 4 else ())
+        lines, data = {1: table1, 2: table2, 3: table3, 4: table4}[n](a, reps, cmd)
+        md = os.path.join(a["results"], f"table{n}.md")
+        with open(md, "w") as f:
+            f.write("\n".join(lines) + "\n")
+        with open(os.path.join(a["results"], f"table{n}.json"), "w") as f:
+            json.dump({"command": cmd, "commit": git_commit(), "settings": a, "data": data}, f, indent=1)
+        print(f"wrote {md}")
+    print(f"done in {(time.time() - t0) / 60:.1f} min")
     return 0
 
 

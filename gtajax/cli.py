@@ -40,6 +40,25 @@ def parse_kv(argv: list[str], allowed: dict[str, object]) -> dict[str, object]:
     return out
 
 
+def run_cli(doc: str, defaults: dict[str, object], argv: list[str] | None, body,
+            errors: tuple[type[BaseException], ...] = ()) -> int:
+    """The ``main`` of every ``key=value`` command: ``-h``/``--help`` prints ``doc``; the arguments
+    are parsed against ``defaults`` and handed to ``body(args) -> int | None``; a ``UserError`` (or
+    one of ``errors``, e.g. ``ValueError`` where bad values surface so) becomes one line on stderr
+    and exit status 2, an ``OSError`` one line naming the file.  Returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(x in ("-h", "--help") for x in argv):
+        print(doc)
+        return 0
+    try:
+        rc = body(parse_kv(argv, defaults))
+    except (UserError, *errors) as e:
+        fail(str(e))
+    except OSError as e:
+        fail(f"cannot read or write {e.filename!r}: {e.strerror}" if e.filename else f"I/O error: {e}")
+    return 0 if rc is None else int(rc)
+
+
 def reexec_with_hugepages() -> None:
     """Restart this process once with glibc's huge-page malloc.
 

@@ -35,7 +35,7 @@ import os
 import sys
 import time
 
-from gtajax.cli import UserError, fail, git_commit, parse_kv
+from gtajax.cli import UserError, git_commit, run_cli
 
 DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
             "gamma": 2.0, "greedy": False, "random": False, "seed": 0, "out": "", "quiet": False, "chunk": 50}
@@ -325,17 +325,13 @@ def _progress(quiet: bool):
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(x in ("-h", "--help") for x in argv):
-        print(__doc__)
-        return 0
-    try:
-        a = parse_kv(argv, DEFAULTS)
-        if not a["run"]:
-            raise UserError("run=<folder> is required (a folder written by python -m gtajax.train)")
-        run(a)
-    except UserError as e:
-        fail(str(e))
+    return run_cli(__doc__, DEFAULTS, argv, _run)
+
+
+def _run(a: dict) -> int:
+    if not a["run"]:
+        raise UserError("run=<folder> is required (a folder written by python -m gtajax.train)")
+    run(a)
     return 0
 
 

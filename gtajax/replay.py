@@ -406,7 +406,7 @@ def view_at(env, params, scene, state, cell: int, yaw: int, pitch: int):
     return np.asarray(obs["rgb"][0]), np.asarray(obs["depth"][0]), np.asarray(info["classes"][0], np.uint8), mask
 
 
-def _final_frame(env, params, scene, prev: StepRecord, state, info):
+def _final_frame(env, params, scene, state, info):
     """Frame, feedback and Φ after an episode's last action (the env has auto-reset already)."""
     from gtajax.env import feedback as fb
     from gtajax.env import language
@@ -477,7 +477,7 @@ def run_episode(env, params, policy, key, rng: np.random.Generator) -> Iterator[
         h_info = _host(info)
         h_info["action"] = a
         if bool(np.asarray(done)[0]):
-            rgb, depth, classes, feedback, phi = _final_frame(env, params, scene, rec, h_state, h_info)
+            rgb, depth, classes, feedback, phi = _final_frame(env, params, scene, h_state, h_info)
             yield StepRecord(t, a, rgb, depth, classes, feedback, phi, float(h_info["lambda_after"]),
                              int(h_info["cell"]), int(h_info["yaw"]), int(h_info["pitch"]), bool(h_info["moved"]),
                              h_info, h_info["episode"], None)
@@ -898,33 +898,28 @@ def build(a: dict):
     return env, RandomPolicy(env.num_actions, include_stop=(policy_name == "random"))
 
 
-def main(argv: list[str]) -> None:
-    from gtajax.cli import UserError, fail, parse_kv
+def main(argv: list[str]) -> int:
+    from gtajax.cli import run_cli
 
-    if any(x in ("-h", "--help") for x in argv):
-        print(__doc__)
-        return
-    try:
-        a = parse_kv(argv, DEFAULTS)
-        if a["metrics"]:
-            out = check_out(a["out"] or "curves.rrd")
-            logged, skipped = record_metrics(a["metrics"], out)
-            print(f"wrote {out}: {logged} metrics lines" + (f" ({skipped} skipped)" if skipped else ""))
-        else:
-            out = check_out(a["out"] or "replay.rrd")
-            env, policy = build(a)
-            rows = record_replay(env, policy, out, a["episodes"], a["seed"])
-            sr = np.mean([r["success"] for r in rows])
-            spl = np.mean([r["spl"] for r in rows])
-            print(f"wrote {out} ({os.path.getsize(out) / 1e6:.2f} MB): {len(rows)} episodes in {env.scenes[0].name}, "
-                  f"SR {sr:.2f}, SPL {spl:.3f}, asks {sum(r['asks'] for r in rows)}")
-        if a["spawn"]:
-            _maybe_spawn(out)
-    except (UserError, ValueError) as e:
-        fail(str(e))
-    except OSError as e:
-        fail(f"cannot read or write a file: {e}")
+    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,))
+
+
+def _run(a: dict) -> None:
+    if a["metrics"]:
+        out = check_out(a["out"] or "curves.rrd")
+        logged, skipped = record_metrics(a["metrics"], out)
+        print(f"wrote {out}: {logged} metrics lines" + (f" ({skipped} skipped)" if skipped else ""))
+    else:
+        out = check_out(a["out"] or "replay.rrd")
+        env, policy = build(a)
+        rows = record_replay(env, policy, out, a["episodes"], a["seed"])
+        sr = np.mean([r["success"] for r in rows])
+        spl = np.mean([r["spl"] for r in rows])
+        print(f"wrote {out} ({os.path.getsize(out) / 1e6:.2f} MB): {len(rows)} episodes in {env.scenes[0].name}, "
+              f"SR {sr:.2f}, SPL {spl:.3f}, asks {sum(r['asks'] for r in rows)}")
+    if a["spawn"]:
+        _maybe_spawn(out)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(main(sys.argv[1:]))

@@ -169,3 +169,34 @@ def test_replay_of_a_trained_run(runs, tmp_path):
 
     assert out.stat().st_size > 10_000
     assert "1 episodes in kitchen_06" in r.stdout
+
+
+def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
+    """A fresh clone has the archived reports but no run folders: the tables come from the reports,
+    γ from the archived Baseline's Δλ, and nothing is trained or evaluated."""
+    from experiments import tables
+
+    def metrics(sr, all_dl):
+        return {"sr": sr, "spl": sr / 2, "all_dlambda": all_dl, "nav_dlambda": 1.0, "ask_dlambda": float("nan"),
+                "ask_pct": 0.0, "consecutive_pct": 0.0, "vapid_pct": 0.0, "insignificant_pct": 0.0}
+
+    a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
+    rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 2.0,
+           "results": [{"split": s, "teacher_present": False, "metrics": metrics(0.25, 3.0), "records": {"x": [1]}}
+                       for s in tables.SPLITS]}
+    tables._archive(a, "baseline", 0, False, rep)
+    archived = json.loads(open(tables._archived(a, "baseline", 0)).read())
+    assert "records" not in archived["results"][0] and archived["results"][0]["metrics"]["sr"] == 0.25
+
+    def no_commands(cmd):
+        raise AssertionError(f"ran {cmd}")
+
+    monkeypatch.setattr(tables, "_sh", no_commands)
+    reps = tables.collect(a, ("baseline",))  # only_report=false: still nothing to train
+    assert len(reps["baseline"]) == 1
+    assert tables.collect(dict(a, only_report=True), ("feedback",)) == {"feedback": []}
+    _, data = tables.table1(a, reps, "cmd")
+    assert data["absent/baseline"]["sr/both_seen"]["mean"] == 0.25
+    assert tables._gamma_arg(a, 0) == f"gamma={0.1 * 3.0!r}"
+    # a report made with other settings does not stand in
+    assert tables._matching(tables._archived(a, "baseline", 0), {"episodes": 7, "noise": False}) is None

@@ -14,40 +14,35 @@ DEFAULTS = {"kitchen": "kitchen_01", "out": "", "resolution": 256, "yaw": -1, "p
             "depth": False}
 
 
-def main(argv: list[str]) -> None:
-    from gtajax.cli import UserError, fail, parse_kv
+def main(argv: list[str]) -> int:
+    from gtajax.cli import run_cli
 
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return
-    try:
-        a = parse_kv(argv, DEFAULTS)
-        import jax
-        import numpy as np
-        from PIL import Image
+    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,))
 
-        from gtajax.render.frame import render
-        from gtajax.scene import build_scene
-        from gtajax.world.placement import sample_placement
 
-        scene = build_scene(a["kitchen"], a["resolution"], cache=False)  # one view: raycast directly
-        k = scene.kitchen
-        cell = k.start_cell if a["cell"] < 0 else a["cell"]
-        yaw = k.start_yaw if a["yaw"] < 0 else a["yaw"]
-        placement = None if a["seed"] < 0 else sample_placement(jax.random.PRNGKey(a["seed"]), len(scene.slots))
-        frame = render(scene, cell, yaw, a["pitch"], placement, cached=False)
-        out = a["out"] or f"{k.name}.png"
-        Image.fromarray(frame.rgb).save(out)
-        if a["depth"]:
-            d = np.clip(frame.depth / 5.0, 0, 1)
-            Image.fromarray((255 * (1 - d)).astype(np.uint8)).save(out.rsplit(".", 1)[0] + "-depth.png")
-        print(f"wrote {out} ({k.name}, cell {cell}, yaw {yaw}, pitch {a['pitch']}, {a['resolution']} px; "
-              f"navigable {k.navigable_area:.2f} m², {len(scene.slots)} slots)")
-    except (UserError, ValueError) as e:
-        fail(str(e))
-    except OSError as e:
-        fail(f"cannot write the image: {e}")
+def _run(a: dict) -> None:
+    import jax
+    import numpy as np
+    from PIL import Image
+
+    from gtajax.render.frame import render
+    from gtajax.scene import build_scene
+    from gtajax.world.placement import sample_placement
+
+    scene = build_scene(a["kitchen"], a["resolution"], cache=False)  # one view: raycast directly
+    k = scene.kitchen
+    cell = k.start_cell if a["cell"] < 0 else a["cell"]
+    yaw = k.start_yaw if a["yaw"] < 0 else a["yaw"]
+    placement = None if a["seed"] < 0 else sample_placement(jax.random.PRNGKey(a["seed"]), len(scene.slots))
+    frame = render(scene, cell, yaw, a["pitch"], placement, cached=False)
+    out = a["out"] or f"{k.name}.png"
+    Image.fromarray(frame.rgb).save(out)
+    if a["depth"]:
+        d = np.clip(frame.depth / 5.0, 0, 1)
+        Image.fromarray((255 * (1 - d)).astype(np.uint8)).save(out.rsplit(".", 1)[0] + "-depth.png")
+    print(f"wrote {out} ({k.name}, cell {cell}, yaw {yaw}, pitch {a['pitch']}, {a['resolution']} px; "
+          f"navigable {k.navigable_area:.2f} m², {len(scene.slots)} slots)")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(main(sys.argv[1:]))

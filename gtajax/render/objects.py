@@ -83,8 +83,9 @@ def compose(
       lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O].
       visible: optional bool [O]; hidden objects are skipped.
     Returns:
-      (rgbc, depth, hit_any [O]) — the composed frame and, per object, whether any pixel centre
-      shows it in the final image (after all depth tests).
+      (rgbc, depth, hit_any [O], owner [H, W]) — the composed frame; per object, whether any
+      pixel centre shows it in the final image (after all depth tests); per pixel, the index of
+      the object its centre shows (−1: none).
     """
     n = tables.resolution
     ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
@@ -102,15 +103,7 @@ def compose(
     aa_w = jnp.zeros((n, n), jnp.float32)
     aa_px = rgbc
     for o in range(num):
-        rel_lo = lo[o] - cam
-        rel_hi = hi[o] - cam
-        a = sg_r * rel_lo[ax_r]
-        b = sg_r * rel_hi[ax_r]
-        lat_lo, lat_hi = jnp.minimum(a, b), jnp.maximum(a, b)
-        a = sg_f * rel_lo[ax_f]
-        b = sg_f * rel_hi[ax_f]
-        f_lo, f_hi = jnp.minimum(a, b), jnp.maximum(a, b)
-        y_lo, y_hi = rel_lo[1], rel_hi[1]
+        lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi = _camera_box(tables, cam, yaw, lo[o], hi[o])
         cn, cf = _slab(lat_lo, lat_hi, u)  # [W]
         fn, ff = _slab(f_lo, f_hi, fw)  # [H]
         vn, vf = _slab(y_lo, y_hi, up)  # [H]
