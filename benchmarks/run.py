@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from benchmarks.common import RESULTS, machine, table, write_json
-from gtajax.cli import UserError, fail, parse_kv
+from gtajax.cli import UserError, run_cli
 
 DEFAULTS = {"quick": False, "out": str(RESULTS), "only": ""}
 ORDER = ("machine", "peers", "env", "render", "train")
@@ -149,18 +149,14 @@ def _scaling_lines(sc: dict) -> str:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(x in ("-h", "--help") for x in argv):
-        print(__doc__)
-        return 0
-    try:
-        a = parse_kv(argv, DEFAULTS)
-        names = ORDER if not a["only"] else tuple(x for x in a["only"].split(","))
-        bad = [n for n in names if n not in ORDER]
-        if bad:
-            raise UserError(f"unknown benchmark {bad[0]!r}; allowed: {', '.join(ORDER)}")
-    except UserError as e:
-        fail(str(e))
+    return run_cli(__doc__, DEFAULTS, argv, _run)
+
+
+def _run(a: dict) -> int:
+    names = ORDER if not a["only"] else tuple(x for x in a["only"].split(","))
+    bad = [n for n in names if n not in ORDER]
+    if bad:
+        raise UserError(f"unknown benchmark {bad[0]!r}; allowed: {', '.join(ORDER)}")
     out = Path(a["out"])
     out.mkdir(parents=True, exist_ok=True)
     timings = []
