@@ -16,9 +16,11 @@ map off   : the same jax scan with the Φ update replaced by the identity
             (``gtajax.uncertainty.update`` monkeypatched to return ``phi``: "phi_update_off") and
             additionally λ = ΣΦ − max Φ replaced by 0 ("map_off"); the map's share of the step is
             ``1 − steps/s(on) / steps/s(off)`` (issue 4 wants < 20 %).
-hires     : the jax scan at 64 px for 4096 environments (full run only).
+hires     : the jax scan at 64 and 128 px for 4096 environments, on two kitchens (a bank of all
+            ten at 128 px takes minutes to build, and steps/s hardly depends on the kitchen
+            count: the step gathers from one kitchen's cache per env); full run only.
 
-    python benchmarks/bench_env.py            # full run (~15 min on 2 cores)
+    python benchmarks/bench_env.py            # full run (~5 min on 2 cores)
     python benchmarks/bench_env.py --quick    # smoke run: one small kitchen, 16 px, 8 envs, no 64 px
 
 The script re-executes itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` when that is not set
@@ -52,15 +54,16 @@ FULL = dict(
     kitchens=(),
     resolution=32,
     batches=(64, 256, 1024, 4096, 8192),
-    steps_total=1 << 17,  # env steps per timed call: T = clip(steps_total / batch, 16, 256)
-    map_off_batches=(1024, 4096),
+    steps_total=1 << 16,  # env steps per timed call: T = clip(steps_total / batch, 16, 256)
+    map_off_batches=(4096,),
     map_off_variants=("phi_update_off", "map_off"),
-    hires=(64, 4096),
-    gym_batches=(64, 256, 1024, 4096, 8192),
+    hires=((64, 4096), (128, 4096)),  # (resolution, batch) of the high-resolution runs
+    hires_kitchens=("kitchen_01", "kitchen_02"),
+    gym_batches=(64, 1024, 4096),
     gym_steps_total=1 << 15,
     reference_envs=16,
     reference_seconds=10.0,
-    repeats=5,
+    repeats=3,
 )
 QUICK = dict(
     split="both_seen",
@@ -70,7 +73,8 @@ QUICK = dict(
     steps_total=32,
     map_off_batches=(8,),
     map_off_variants=("map_off",),
-    hires=None,  # (resolution, batch) of the high-resolution run; none in the smoke run
+    hires=(),  # no high-resolution runs in the smoke run
+    hires_kitchens=(),
     gym_batches=(8,),
     gym_steps_total=32,
     reference_envs=2,
@@ -302,15 +306,14 @@ def main(argv=None) -> int:
             print(_row(f"jax scan ({variant})", r) + f"   map share {100 * r['map_share_of_step']:+.1f} %", flush=True)
     result["map_off"] = off_rows
 
-    result["hires"] = None
-    if cfg["hires"]:
-        res_hi, b_hi = cfg["hires"]
+    result["hires"] = []
+    for res_hi, b_hi in cfg["hires"]:
         t0 = time.perf_counter()
-        env_hi = make_env(cfg["split"], cfg["kitchens"], res_hi)
+        env_hi = make_env(cfg["split"], cfg["hires_kitchens"], res_hi)
         hb = time.perf_counter() - t0
         r = time_jax(env_hi, b_hi, _scan_len(cfg, b_hi), cfg["repeats"])
-        r.update(resolution=res_hi, bank_build_s=hb)
-        result["hires"] = r
+        r.update(resolution=res_hi, bank_build_s=hb, kitchens=list(cfg["hires_kitchens"]))
+        result["hires"].append(r)
         print(_row(f"jax scan (Φ on) {res_hi} px", r), flush=True)
         del env_hi
 

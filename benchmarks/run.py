@@ -8,6 +8,10 @@ table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not me
 Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
 gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end).
 
+Each benchmark runs its standard size (the whole suite ≈ 13 min here): train at the default
+configuration only (``python -m benchmarks.bench_train`` alone sweeps 512–2048 envs), render
+without its env-variant processes (``python -m benchmarks.bench_render`` alone runs them).
+
 train runs twice, at 1 and at 2 (fake CPU) devices (``train_1dev.json``, ``train.json``); the
 summary's ``scaling`` entry holds steps/s at each device count for the same configuration and
 their ratio, the fractions of this machine's matmul / memory ceilings the training reaches (from
@@ -25,6 +29,7 @@ from pathlib import Path
 
 from benchmarks.common import RESULTS, machine, table, write_json
 from gtajax.cli import UserError, run_cli
+from gtajax.learn.trainer import TrainConfig
 
 DEFAULTS = {"quick": False, "out": str(RESULTS), "only": ""}
 ORDER = ("machine", "peers", "env", "render", "train")
@@ -38,9 +43,12 @@ def _commands(name: str, quick: bool, out: Path) -> list[tuple[str, list[str]]]:
     q = ["--quick"] if quick else []
     if name in ("machine", "peers"):
         return [(name, py + q + ["--out", str(out)])]
-    if name == "train":
-        return [(label, py + q + ["--devices", str(n), "--out", str(out / f"{label}.json")])
+    if name == "train":  # the default configuration (bench_train's own default sweeps 512–2048 envs)
+        envs = [] if quick else ["--envs", str(TrainConfig().num_envs)]
+        return [(label, py + q + envs + ["--devices", str(n), "--out", str(out / f"{label}.json")])
                 for n, label in TRAIN_RUNS]
+    if name == "render" and not quick:  # env throughput is bench_env's; its process variants are opt-in
+        return [(name, py + ["--no-env-sweep", "--out", str(out / f"{name}.json")])]
     return [(name, py + q + ["--out", str(out / f"{name}.json")])]
 
 

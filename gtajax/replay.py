@@ -406,7 +406,7 @@ def view_at(env, params, scene, state, cell: int, yaw: int, pitch: int):
     return np.asarray(obs["rgb"][0]), np.asarray(obs["depth"][0]), np.asarray(info["classes"][0], np.uint8), mask
 
 
-def _final_frame(env, params, scene, state, info):
+def _final_frame(env, params, scene, prev: StepRecord, state, info):
     """Frame, feedback and Φ after an episode's last action (the env has auto-reset already)."""
     from gtajax.env import feedback as fb
     from gtajax.env import language
@@ -477,7 +477,7 @@ def run_episode(env, params, policy, key, rng: np.random.Generator) -> Iterator[
         h_info = _host(info)
         h_info["action"] = a
         if bool(np.asarray(done)[0]):
-            rgb, depth, classes, feedback, phi = _final_frame(env, params, scene, h_state, h_info)
+            rgb, depth, classes, feedback, phi = _final_frame(env, params, scene, rec, h_state, h_info)
             yield StepRecord(t, a, rgb, depth, classes, feedback, phi, float(h_info["lambda_after"]),
                              int(h_info["cell"]), int(h_info["yaw"]), int(h_info["pitch"]), bool(h_info["moved"]),
                              h_info, h_info["episode"], None)

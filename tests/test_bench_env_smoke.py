@@ -34,17 +34,14 @@ def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
     assert r["feedback"] == "segmentation" and r["uncertainty_map"] is True and r["auto_reset"] is True
     assert r["resolution"] == cfg["resolution"] and r["num_kitchens"] == len(cfg["kitchens"])
     assert [row["batch"] for row in r["jax"]] == list(cfg["batches"])
-    for row in r["jax"] + r["map_off"] + ([r["hires"]] if r["hires"] else []):
+    for row in r["jax"] + r["map_off"] + r["hires"]:
         assert _positive(row["steps_per_s_median"]) and row["steps_per_s_best"] >= row["steps_per_s_median"] * (1 - 1e-9)
         assert row["scan_steps"] >= 1
     assert {row["variant"] for row in r["map_off"]} == set(cfg["map_off_variants"])
     assert {row["variant"] for row in r["map_off"]} <= {"phi_update_off", "map_off"}
     for row in r["map_off"]:
         assert math.isfinite(row["map_share_of_step"]) and row["map_share_of_step"] < 1
-    if cfg["hires"]:
-        assert r["hires"]["resolution"] == cfg["hires"][0] and r["hires"]["batch"] == cfg["hires"][1]
-    else:
-        assert r["hires"] is None
+    assert [(row["resolution"], row["batch"]) for row in r["hires"]] == [tuple(h) for h in cfg["hires"]]
     for row in r["gym"]:  # measured, or skipped with a reason when the adapter is absent
         assert "skipped" in row or _positive(row["steps_per_s_median"])
     assert _positive(r["reference"]["steps_per_s"]) and r["reference"]["steps"] > 0

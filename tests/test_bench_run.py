@@ -34,6 +34,13 @@ def test_train_runs_at_one_and_two_devices(tmp_path):
     for (label, argv), n in zip(cmds, (1, 2)):
         assert argv[argv.index("--devices") + 1] == str(n) and argv[argv.index("--out") + 1].endswith(f"{label}.json")
         assert "--quick" in argv
+    # the full suite: train at the default configuration only; render without its env processes
+    from gtajax.learn.trainer import TrainConfig
+
+    for _, argv in _commands("train", False, tmp_path):
+        assert "--quick" not in argv and argv[argv.index("--envs") + 1] == str(TrainConfig().num_envs)
+    ((_, argv),) = _commands("render", False, tmp_path)
+    assert "--no-env-sweep" in argv
 
 
 def test_summary_scaling_and_limits(tmp_path):
