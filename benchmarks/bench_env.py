@@ -20,7 +20,7 @@ hires     : the jax scan at 64 and 128 px for 4096 environments, on two kitchens
             ten at 128 px takes minutes to build, and steps/s hardly depends on the kitchen
             count: the step gathers from one kitchen's cache per env); full run only.
 
-    python benchmarks/bench_env.py            # full run (~5 min on 2 cores)
+    python benchmarks/bench_env.py            # full run (~7 min on 2 cores)
     python benchmarks/bench_env.py --quick    # smoke run: one small kitchen, 16 px, 8 envs, no 64 px
 
 The script re-executes itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` when that is not set

@@ -8,7 +8,7 @@ table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not me
 Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
 gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end).
 
-Each benchmark runs its standard size (the whole suite ≈ 13 min here): train at the default
+Each benchmark runs its standard size (the whole suite took 15 min here on 2026-12-17): train at the default
 configuration only (``python -m benchmarks.bench_train`` alone sweeps 512–2048 envs), render
 without its env-variant processes (``python -m benchmarks.bench_render`` alone runs them).
 

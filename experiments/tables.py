@@ -78,6 +78,15 @@ def _archived(a, method, seed, noise=False) -> str:
     return os.path.join(a["results"], "evals", f"{method}-s{seed}{'-noisy' if noise else ''}.json")
 
 
+def _want(a, noise) -> dict:
+    """The evaluation settings a report must have been made with to be used."""
+    return {"episodes": a["episodes"], "noise": noise}
+
+
+def _archived_report(a, method, seed, noise=False) -> dict | None:
+    return _matching(_archived(a, method, seed, noise), _want(a, noise))
+
+
 def _matching(path, want) -> dict | None:
     if not os.path.exists(path):
         return None
@@ -103,27 +112,25 @@ def _gamma_arg(a, seed) -> str:
     absent — the same episodes ``baseline=`` would evaluate), else the Baseline is trained."""
     d = _run_dir(a, "baseline", seed)
     if not _finished(d):
-        rep = _matching(_archived(a, "baseline", seed), {"episodes": a["episodes"], "noise": False})
+        rep = _archived_report(a, "baseline", seed)
         rows = [r for r in (rep or {}).get("results", []) if r["split"] == "both_seen" and not r["teacher_present"]]
         if rows and rows[0]["metrics"].get("all_dlambda") is not None:
             return f"gamma={0.1 * rows[0]['metrics']['all_dlambda']!r}"
     return f"baseline={ensure_run(a, 'baseline', seed)}"
 
 
-def ensure_eval(a, method, seed, noise=False) -> dict:
-    """The run's evaluation report: the run folder's when it matches the settings, else the archived
-    copy under ``results/evals/`` (what a fresh clone has), else evaluate now.  Every report used is
-    archived, so the tables can be rewritten from a clone without the run folders."""
+def ensure_eval(a, method, seed, noise=False, archived=None) -> dict:
+    """The finished run's evaluation report: the run folder's when it matches the settings, else
+    (``only_report``) its ``archived`` copy, else evaluate now.  Every report used is archived, so
+    the tables can be rewritten from a clone without the run folders."""
     d = _run_dir(a, method, seed)
     name = "eval_noisy.json" if noise else "eval.json"
     path = os.path.join(d, name)
-    want = {"episodes": a["episodes"], "noise": noise}
-    rep = _matching(path, want)
+    rep = _matching(path, _want(a, noise))
     if rep is not None:
         return _archive(a, method, seed, noise, rep)
-    rep = _matching(_archived(a, method, seed, noise), want)
-    if rep is not None and (a["only_report"] or not _finished(d)):
-        return rep
+    if archived is not None and a["only_report"]:
+        return archived
     if a["only_report"]:
         raise FileNotFoundError(path)
     cmd = [sys.executable, "-m", "gtajax.evaluate", f"run={d}", f"episodes={a['episodes']}", f"out={path}",
@@ -162,13 +169,13 @@ def _metric(reports, split, teacher, key):
 
 
 def _report(a, method, seed, noise=False) -> dict:
-    """An archived report stands in for a run that is not here (nothing is retrained for it)."""
-    if not _finished(_run_dir(a, method, seed)):
-        rep = _matching(_archived(a, method, seed, noise), {"episodes": a["episodes"], "noise": noise})
-        if rep is not None:
-            return rep
+    """An archived report (``results/evals/``, what a fresh clone has) stands in for a run that is
+    not here: nothing is retrained for it."""
+    archived = _archived_report(a, method, seed, noise)
+    if archived is not None and not _finished(_run_dir(a, method, seed)):
+        return archived
     ensure_run(a, method, seed)
-    return ensure_eval(a, method, seed, noise)
+    return ensure_eval(a, method, seed, noise, archived)
 
 
 def collect(a, methods, noise_for=()):
