@@ -321,6 +321,34 @@ def test_gru_finite_difference_gradient(tiny_gru):
         assert abs(fd - an) <= 1e-4 * max(1.0, abs(fd)), (fd, an)
 
 
+def test_gru_custom_vjp_equals_scan_autodiff(tiny_gru):
+    """The hand-written backward of the GRU scan (dW_h as one matmul after the reverse scan)
+    gives JAX's own scan gradient: for the weights, the inputs, h0, through resets, with
+    cotangents on both the sequence and the final state."""
+    t_len, b = 6, 5
+    xs = jnp.asarray(RNG.normal(size=(t_len, b, 3)), jnp.float32)
+    h0 = jnp.asarray(RNG.normal(size=(b, 4)), jnp.float32)
+    resets = jnp.asarray(RNG.random((t_len, b)) < 0.3, jnp.float32)
+    w_seq = jnp.asarray(RNG.normal(size=(t_len, b, 4)), jnp.float32)
+    w_last = jnp.asarray(RNG.normal(size=(b, 4)), jnp.float32)
+
+    def loss(scan):
+        def f(p, xs, h0):
+            hs, h_last = scan(p, gru_lib.gru_input_proj(p, xs), h0, resets)
+            return jnp.sum(jnp.sin(hs) * w_seq) + jnp.sum(jnp.square(h_last) * w_last)
+        return f
+
+    ours = jax.grad(loss(gru_lib.gru_scan_from_proj), argnums=(0, 1, 2))(tiny_gru, xs, h0)
+    ref = jax.grad(loss(gru_lib.gru_scan_reference), argnums=(0, 1, 2))(tiny_gru, xs, h0)
+    for a, r in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
+        np.testing.assert_allclose(a, r, rtol=1e-5, atol=1e-6)
+    assert float(jnp.max(jnp.abs(ours[2]))) > 0  # h0 matters where no reset came first
+    hs, h_last = gru_lib.gru_scan_from_proj(tiny_gru, gru_lib.gru_input_proj(tiny_gru, xs), h0, resets)
+    hs_r, h_last_r = gru_lib.gru_scan_reference(tiny_gru, gru_lib.gru_input_proj(tiny_gru, xs), h0, resets)
+    np.testing.assert_allclose(hs, hs_r, atol=1e-6)
+    np.testing.assert_allclose(h_last, h_last_r, atol=1e-6)
+
+
 def test_gru_reset_equals_fresh_start(tiny_gru):
     t_len, b = 7, 3
     xs = jnp.asarray(RNG.normal(size=(t_len, b, 3)), jnp.float32)

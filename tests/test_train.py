@@ -7,6 +7,8 @@ each distinct program compiles once per session.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import signal
@@ -188,7 +190,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
     from gtajax.env.core import ASK
     from gtajax.learn import trainer as T
     from gtajax.learn.distributions import log_prob
-    from gtajax.learn.policy import apply_policy, apply_policy_seq
+    from gtajax.learn.policy import apply_policy, apply_policy_seq, patch_pixels
 
     tr = tiny_trainer
     pcfg = tr.policy_cfg
@@ -234,6 +236,19 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         lg_ref, v_ref, _ = apply_policy_seq(params, pcfg, ref, traj["hidden0"], traj["reset"])
         np.testing.assert_allclose(np.asarray(lg_ref), np.asarray(logits_seq), rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(np.asarray(v_ref), np.asarray(values_seq), rtol=1e-5, atol=1e-5)
+        # ... and so does the update's input: pixels laid out in patch order ahead of time
+        k0 = pcfg.encoder_patches[0]
+        patched = T.policy_obs(dict(obs, pixels=patch_pixels(obs["pixels"], k0)), emb, pcfg)
+        lg_p, v_p, _ = apply_policy_seq(params, pcfg, patched, traj["hidden0"], traj["reset"])
+        np.testing.assert_allclose(np.asarray(lg_p), np.asarray(logits_seq), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(v_p), np.asarray(values_seq), rtol=1e-6, atol=1e-6)
+        # binary feedback (any target pixel in view) reads either layout alike
+        bcfg = dataclasses.replace(pcfg, use_feedback_scalar=True)
+        fb = T.policy_obs(obs, emb, bcfg)["feedback_scalar"]
+        fb_p = T.policy_obs(dict(obs, pixels=patch_pixels(obs["pixels"], k0)), emb, bcfg)["feedback_scalar"]
+        assert fb.shape == reset.shape
+        np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_p))
+        np.testing.assert_array_equal(np.asarray(fb), np.where(asked, bit.any(axis=(-2, -1)), -1.0))
     assert seen_reset > 0 and seen_cont > 0
 
 

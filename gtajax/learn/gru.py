@@ -72,11 +72,9 @@ def gru_apply(p, x, h, reset=None):
     return gru_cell_from_proj(p, gru_input_proj(p, x), _mask_hidden(h, reset))
 
 
-def gru_scan_from_proj(p, xps, h0, resets=None):
-    """Scan over time with pre-projected inputs ``xps [T, B, 3H]``.
-
-    Returns ``(hs [T, B, H], h_T)`` where ``hs[t]`` is the state after step t.
-    """
+def gru_scan_reference(p, xps, h0, resets=None):
+    """:func:`gru_scan_from_proj` as a plain ``lax.scan`` of :func:`gru_cell_from_proj`,
+    differentiated by JAX's own scan transpose (the reference the custom VJP is tested against)."""
     if resets is None:
         resets = jnp.zeros(xps.shape[:2], F32)
 
@@ -87,6 +85,69 @@ def gru_scan_from_proj(p, xps, h0, resets=None):
 
     h_last, hs = jax.lax.scan(step, h0, (xps, jnp.asarray(resets, F32)))
     return hs, h_last
+
+
+def gru_scan_from_proj(p, xps, h0, resets=None):
+    """Scan over time with pre-projected inputs ``xps [T, B, 3H]``.
+
+    Returns ``(hs [T, B, H], h_T)`` where ``hs[t]`` is the state after step t. Same values as
+    :func:`gru_scan_reference`; its gradient is the hand-written backward below.
+    """
+    if resets is None:
+        resets = jnp.zeros(xps.shape[:2], F32)
+    return _gru_scan(p["wh"], p["bh"], xps, h0, jnp.asarray(resets, F32))
+
+
+# The backward of a scan as JAX derives it carries the weight gradient dW_h [H, 3H] through
+# every step (a tiny rank-B update per step, latency-bound at the B = 16 rows of a device's
+# minibatch). Here the reverse scan carries only dh; dW_h = sum_t h_{t-1}^T dg_t is ONE
+# [H, T*B] x [T*B, 3H] matmul after it, and the forward keeps the gates so nothing is recomputed.
+@jax.custom_vjp
+def _gru_scan(wh, bh, xps, h0, resets):
+    return _gru_scan_fwd(wh, bh, xps, h0, resets)[0]
+
+
+def _gru_scan_fwd(wh, bh, xps, h0, resets):
+    hid = h0.shape[-1]
+
+    def step(h, inp):
+        xp, rs = inp
+        hm = h * (1.0 - rs)[:, None]
+        hp = hm @ wh + bh
+        r = jax.nn.sigmoid(xp[:, :hid] + hp[:, :hid])
+        z = jax.nn.sigmoid(xp[:, hid:2 * hid] + hp[:, hid:2 * hid])
+        hn = hp[:, 2 * hid:]
+        n = jnp.tanh(xp[:, 2 * hid:] + r * hn)
+        h = (1.0 - z) * n + z * hm
+        return h, (h, hm, r, z, n, hn)
+
+    h_last, (hs, hm, r, z, n, hn) = jax.lax.scan(step, h0, (xps, resets))
+    return (hs, h_last), (wh, hm, r, z, n, hn, resets)
+
+
+def _gru_scan_bwd(res, cts):
+    wh, hm, r, z, n, hn, resets = res
+    d_hs, d_last = cts
+    whT = wh.T
+
+    def step(dh, inp):
+        g_out, hm_t, r_t, z_t, n_t, hn_t, rs = inp
+        g = dh + g_out
+        dn = g * (1.0 - z_t) * (1.0 - n_t * n_t)
+        dz = g * (hm_t - n_t) * z_t * (1.0 - z_t)
+        dr = dn * hn_t * r_t * (1.0 - r_t)
+        dhp = jnp.concatenate([dr, dz, dn * r_t], axis=-1)
+        dhm = g * z_t + dhp @ whT
+        return dhm * (1.0 - rs)[:, None], (jnp.concatenate([dr, dz, dn], axis=-1), dhp)
+
+    dh0, (dxps, dhps) = jax.lax.scan(step, d_last, (d_hs, hm, r, z, n, hn, resets), reverse=True)
+    t, b, h3 = dhps.shape
+    dwh = hm.reshape(t * b, -1).T @ dhps.reshape(t * b, h3)
+    dbh = jnp.sum(dhps, axis=(0, 1))
+    return dwh, dbh, dxps, dh0, jnp.zeros_like(resets)
+
+
+_gru_scan.defvjp(_gru_scan_fwd, _gru_scan_bwd)
 
 
 def gru_scan(p, xs, h0, resets=None):

@@ -216,8 +216,9 @@ def _prev_action_onehot(cfg: PolicyConfig, prev_action, reset):
 
 def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
     """:func:`encode_image` straight from packed frames (``gtajax.render.packed``): ``pixels
-    [N,H,W] uint32`` (RGB565 | depth mm | target bit), ``mask_gate [N] bool`` (the mask channel
-    is ``target bit & mask_gate``; required when ``cfg.use_mask``).
+    [N,H,W] uint32`` (RGB565 | depth mm | target bit) or the same in patch order ``[N,H/k,W/k,
+    k*k]`` (:func:`patch_pixels`), ``mask_gate [N] bool`` (the mask channel is ``target bit &
+    mask_gate``; required when ``cfg.use_mask``).
 
     Equal to ``encode_image(unpack_rgb(px), unpack_depth(px), unpack_mask(px) & gate)`` up to
     float summation order, but faster: one ``space_to_depth`` of the 4-byte pixels, the channels
@@ -229,7 +230,11 @@ def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
     kk = k0 * k0
     p0 = enc["conv0"]
     c0 = p0["b"].shape[0]
-    x = space_to_depth(jnp.asarray(pixels, jnp.uint32)[..., None], k0)  # [N, h, w, kk]
+    pixels = jnp.asarray(pixels, jnp.uint32)
+    if pixels.ndim == 4:  # already in patch order (see patch_pixels)
+        x = pixels
+    else:
+        x = space_to_depth(pixels[..., None], k0)  # [N, h, w, kk]
     r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
     chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
              ((b << 3) | (b >> 2)).astype(F32),
@@ -245,6 +250,17 @@ def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
     bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
     h = relu(jnp.concatenate(chans, axis=-1) @ jnp.concatenate(ws, axis=0) + bias)
     return _encoder_tail(enc, cfg, h, n)
+
+
+def patch_pixels(pixels, k: int):
+    """Packed frames ``[..., H, W]`` -> patch order ``[..., H/k, W/k, k*k]``, which
+    :func:`encode_pixels` takes as is (its ``space_to_depth`` done ahead). The PPO update does
+    this once per rollout so that the 4 epochs' first layers read their input contiguously."""
+    lead, (h, w) = pixels.shape[:-2], pixels.shape[-2:]
+    x = pixels.reshape(lead + (h // k, k, w // k, k))
+    n = len(lead)
+    x = jnp.moveaxis(x, n + 2, n + 1)
+    return x.reshape(lead + (h // k, w // k, k * k))
 
 
 def _encode_obs(params, cfg: PolicyConfig, obs):

@@ -51,7 +51,8 @@ from gtajax.env import language
 from gtajax.env.core import ASK, EnvConfig, ObjectNavEnv
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm, linear_schedule
-from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq, init_policy, initial_hidden
+from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, init_policy,
+                                 initial_hidden, patch_pixels)
 from gtajax.learn.ppo import PPOLossConfig, gae, ppo_loss_from_outputs
 from gtajax.render import packed
 
@@ -261,7 +262,8 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig, packed_pixels: bool =
             obs["mask"] = (packed.unpack_mask(px) & asked_ok[..., None, None]).astype(F32)
     if pcfg.use_feedback_scalar:
         bit = packed.unpack_mask(px)
-        obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=(-2, -1)).astype(F32), -1.0)
+        pix_axes = tuple(range(asked_ok.ndim, bit.ndim))  # [..., H, W] or patch order
+        obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
     if pcfg.use_feedback_embedding:
         obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
     return obs
@@ -454,36 +456,39 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     def learn_local(state: TrainState, traj, eparams, key):
         adv, ret = gae(traj["reward"], traj["value"], traj["done"], traj["last_value"],
                        cfg.gamma, cfg.gae_lambda)
-        data = {"obs": traj["obs"], "reset": traj["reset"], "actions": traj["action"],
+        # the first conv's patches laid out once here, not in each of the epochs' minibatches
+        obs = dict(traj["obs"], pixels=patch_pixels(traj["obs"]["pixels"], pcfg.encoder_patches[0]))
+        data = {"obs": obs, "reset": traj["reset"], "actions": traj["action"],
                 "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
                 "returns": ret}
         h0 = traj["hidden0"]
 
-        def epoch(carry, k):
-            def minibatch(carry, i):
-                params, opt = carry
-                if M == 1:
-                    mb = dict(data)
-                    mb["hidden0"] = h0
-                else:
-                    sel = jax.lax.dynamic_slice_in_dim(perm, i * mbs, mbs)
-                    mb = jax.tree.map(lambda x: jnp.take(x, sel, axis=1), data)
-                    mb["hidden0"] = jnp.take(h0, sel, axis=0)
-                a = mb["advantages"]
-                if cfg.norm_adv:  # statistics of the global minibatch
-                    mu = jax.lax.pmean(jnp.mean(a), AXIS)
-                    var = jax.lax.pmean(jnp.mean(jnp.square(a - mu)), AXIS)
-                    mb["advantages"] = (a - mu) / (jnp.sqrt(var) + 1e-8)
-                (loss, aux), grads = grad_fn(params, mb, eparams)
-                grads = jax.lax.pmean(grads, AXIS)
-                grads, gnorm = clip_by_global_norm(grads, cfg.max_grad_norm)
-                lr = schedule(opt["count"])
-                params, opt = adam_update(grads, opt, params, lr, eps=cfg.adam_eps)
-                aux = dict(aux, loss=loss, grad_norm=gnorm, lr=lr)
-                return (params, opt), aux
+        def minibatch(carry, mb):
+            params, opt = carry
+            a = mb["advantages"]
+            if cfg.norm_adv:  # statistics of the global minibatch
+                mu = jax.lax.pmean(jnp.mean(a), AXIS)
+                var = jax.lax.pmean(jnp.mean(jnp.square(a - mu)), AXIS)
+                mb = dict(mb, advantages=(a - mu) / (jnp.sqrt(var) + 1e-8))
+            (loss, aux), grads = grad_fn(params, mb, eparams)
+            grads = jax.lax.pmean(grads, AXIS)
+            grads, gnorm = clip_by_global_norm(grads, cfg.max_grad_norm)
+            lr = schedule(opt["count"])
+            params, opt = adam_update(grads, opt, params, lr, eps=cfg.adam_eps)
+            aux = dict(aux, loss=loss, grad_norm=gnorm, lr=lr)
+            return (params, opt), aux
 
-            perm = jax.random.permutation(k, Bl)
-            return jax.lax.scan(minibatch, carry, jnp.arange(M))
+        def epoch(carry, k):
+            # Shuffle whole env sequences once per epoch into [M, T, mbs, ...] and scan over
+            # the minibatches. (A per-minibatch jnp.take gets fused into every consumer of the
+            # pixels -- the decode re-ran the gather's index math per channel: 27 ms of a
+            # 40 ms step. One bulk gather per epoch is a plain copy.)
+            if M == 1:
+                return minibatch(carry, dict(data, hidden0=h0))
+            sel = jax.random.permutation(k, Bl).reshape(M, mbs)
+            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), data)
+            mbs_data["hidden0"] = jnp.take(h0, sel, axis=0)
+            return jax.lax.scan(minibatch, carry, mbs_data)
 
         (params, opt), aux = jax.lax.scan(epoch, (state.params, state.opt),
                                           jax.random.split(key, cfg.update_epochs))
