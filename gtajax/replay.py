@@ -64,6 +64,7 @@ Size: RGB is JPEG (quality 85), depth float16, static things logged once, the ki
 surface voxels merged into about 1,300 boxes.  Measured on kitchen_01 with the ``wander``
 policy: a 500-step episode is 0.62 MB at 32 px and 1.06 MB at 64 px; the stated bound
 ``size_bound(steps, resolution)`` gives 1.26 MB and 2.80 MB (the tests hold it at 32 px).
+Chunks are cut by size only (see ``_open_recording``), so the size does not depend on the load.
 """
 
 from __future__ import annotations
@@ -695,9 +696,15 @@ def _summary_markdown(rows: list[dict], title: str) -> str:
 
 
 def _open_recording(out: str, app_id: str):
+    import datetime
+
     import rerun as rr
 
-    rec = rr.RecordingStream(app_id)
+    # Chunks by size only: rerun's default also flushes every 200 ms, so a replay written on a
+    # busy machine came out in more, smaller chunks (1.49 MB instead of 0.62 for the same 500
+    # steps, under CI load). A file is written, not streamed, so no latency bound is needed.
+    batching = rr.ChunkBatcherConfig(flush_tick=datetime.timedelta(days=1), flush_num_bytes=1 << 21)
+    rec = rr.RecordingStream(app_id, batcher_config=batching)
     rec.save(out)
     return rec
 
