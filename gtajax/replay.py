@@ -69,6 +69,7 @@ Chunks are cut by size only (see ``_open_recording``), so the size does not depe
 
 from __future__ import annotations
 
+import datetime
 import functools
 import json
 import math
@@ -696,8 +697,6 @@ def _summary_markdown(rows: list[dict], title: str) -> str:
 
 
 def _open_recording(out: str, app_id: str):
-    import datetime
-
     import rerun as rr
 
     # Chunks by size only: rerun's default also flushes every 200 ms, so a replay written on a

@@ -8,7 +8,6 @@ each distinct program compiles once per session.
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import os
 import signal
@@ -237,15 +236,15 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         np.testing.assert_allclose(np.asarray(lg_ref), np.asarray(logits_seq), rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(np.asarray(v_ref), np.asarray(values_seq), rtol=1e-5, atol=1e-5)
         # ... and so does the update's input: pixels laid out in patch order ahead of time
-        k0 = pcfg.encoder_patches[0]
-        patched = T.policy_obs(dict(obs, pixels=patch_pixels(obs["pixels"], k0)), emb, pcfg)
+        obs_patched = dict(obs, pixels=patch_pixels(obs["pixels"], pcfg.encoder_patches[0]))
+        patched = T.policy_obs(obs_patched, emb, pcfg)
         lg_p, v_p, _ = apply_policy_seq(params, pcfg, patched, traj["hidden0"], traj["reset"])
         np.testing.assert_allclose(np.asarray(lg_p), np.asarray(logits_seq), rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(np.asarray(v_p), np.asarray(values_seq), rtol=1e-6, atol=1e-6)
         # binary feedback (any target pixel in view) reads either layout alike
         bcfg = dataclasses.replace(pcfg, use_feedback_scalar=True)
         fb = T.policy_obs(obs, emb, bcfg)["feedback_scalar"]
-        fb_p = T.policy_obs(dict(obs, pixels=patch_pixels(obs["pixels"], k0)), emb, bcfg)["feedback_scalar"]
+        fb_p = T.policy_obs(obs_patched, emb, bcfg)["feedback_scalar"]
         assert fb.shape == reset.shape
         np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_p))
         np.testing.assert_array_equal(np.asarray(fb), np.where(asked, bit.any(axis=(-2, -1)), -1.0))

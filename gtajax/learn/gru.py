@@ -45,16 +45,21 @@ def gru_input_proj(p, x):
     return x @ p["wi"] + p["bi"]
 
 
-def gru_cell_from_proj(p, xp, h):
-    """One GRU step given the projected input ``xp = x W_i + b_i``. Returns ``h'``."""
+def _gates(wh, bh, xp, h):
+    """One GRU step, with the gates: ``(h', r, z, n, hn)`` where ``hn = h W_hn + b_hn``."""
     hid = h.shape[-1]
-    hp = h @ p["wh"] + p["bh"]
+    hp = h @ wh + bh
     xr, xz, xn = xp[..., :hid], xp[..., hid:2 * hid], xp[..., 2 * hid:]
     hr, hz, hn = hp[..., :hid], hp[..., hid:2 * hid], hp[..., 2 * hid:]
     r = jax.nn.sigmoid(xr + hr)
     z = jax.nn.sigmoid(xz + hz)
     n = jnp.tanh(xn + r * hn)
-    return (1.0 - z) * n + z * h
+    return (1.0 - z) * n + z * h, r, z, n, hn
+
+
+def gru_cell_from_proj(p, xp, h):
+    """One GRU step given the projected input ``xp = x W_i + b_i``. Returns ``h'``."""
+    return _gates(p["wh"], p["bh"], xp, h)[0]
 
 
 def _mask_hidden(h, reset):
@@ -108,17 +113,10 @@ def _gru_scan(wh, bh, xps, h0, resets):
 
 
 def _gru_scan_fwd(wh, bh, xps, h0, resets):
-    hid = h0.shape[-1]
-
     def step(h, inp):
         xp, rs = inp
-        hm = h * (1.0 - rs)[:, None]
-        hp = hm @ wh + bh
-        r = jax.nn.sigmoid(xp[:, :hid] + hp[:, :hid])
-        z = jax.nn.sigmoid(xp[:, hid:2 * hid] + hp[:, hid:2 * hid])
-        hn = hp[:, 2 * hid:]
-        n = jnp.tanh(xp[:, 2 * hid:] + r * hn)
-        h = (1.0 - z) * n + z * hm
+        hm = _mask_hidden(h, rs)
+        h, r, z, n, hn = _gates(wh, bh, xp, hm)
         return h, (h, hm, r, z, n, hn)
 
     h_last, (hs, hm, r, z, n, hn) = jax.lax.scan(step, h0, (xps, resets))

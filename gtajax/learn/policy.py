@@ -257,10 +257,8 @@ def patch_pixels(pixels, k: int):
     :func:`encode_pixels` takes as is (its ``space_to_depth`` done ahead). The PPO update does
     this once per rollout so that the 4 epochs' first layers read their input contiguously."""
     lead, (h, w) = pixels.shape[:-2], pixels.shape[-2:]
-    x = pixels.reshape(lead + (h // k, k, w // k, k))
-    n = len(lead)
-    x = jnp.moveaxis(x, n + 2, n + 1)
-    return x.reshape(lead + (h // k, w // k, k * k))
+    x = space_to_depth(pixels.reshape((-1, h, w, 1)), k)
+    return x.reshape(lead + x.shape[1:])
 
 
 def _encode_obs(params, cfg: PolicyConfig, obs):
