@@ -142,6 +142,32 @@ def test_objects_match_reference(request, scenes, name):
     assert object_pixels > 0, f"{name}: no object pixel was compared"
 
 
+def test_hidden_objects_are_not_drawn(request, scenes):
+    """``shown`` hides objects: the frame equals the reference drawn with the shown boxes only."""
+    s = _scene(request, scenes, "synthetic", 32)
+    rng = np.random.default_rng(5)
+    hidden_pixels = 0
+    for _ in range(4):
+        pl = _random_placement(rng, s)
+        cell, yaw, pitch = _pose_seeing(rng, s, np.asarray(pl.slot))
+        lo, hi = ref.object_boxes(s.slots, np.asarray(pl.slot))
+        everything = ref.render_frame(s.kitchen, _cam(s, cell), yaw, pitch, 32, lo, hi)
+        seen = np.unique(everything["owner"][everything["owner"] >= 0])
+        shown = np.ones(objects.NUM_CATEGORIES, bool)
+        shown[seen[: max(1, len(seen) // 2)]] = False  # hide some of the objects in view
+        f = render(s, cell, yaw, pitch, placement=pl, shown=shown)
+        gone_lo, gone_hi = lo.copy(), hi.copy()  # the reference: hidden boxes moved far above the kitchen
+        gone_lo[~shown], gone_hi[~shown] = (0.0, 1e6, 0.0), (0.1, 1e6 + 0.1, 0.1)
+        r = ref.render_frame(s.kitchen, _cam(s, cell), yaw, pitch, 32, gone_lo, gone_hi)
+        ok = ~r["ambiguous"]
+        where = f"cell {cell} yaw {yaw} pitch {pitch} shown {shown.astype(int).tolist()}"
+        bad = ok & (f.classes != r["classes"])
+        assert not bad.any(), f"{where}: classes differ at {np.argwhere(bad)[:5].tolist()}"
+        assert np.where(ok, np.abs(f.depth - r["depth"]), 0.0).max() <= DEPTH_TOL, where
+        hidden_pixels += int(np.isin(everything["owner"], np.nonzero(~shown)[0]).sum())
+    assert hidden_pixels > 0, "no hidden object was in view: the test proved nothing"
+
+
 # ----------------------------------------------------------------------------- (b) cached == direct
 @pytest.mark.parametrize("name,res", [("synthetic", 16), ("synthetic", 32), ("kitchen_06", 16)])
 def test_cached_equals_direct(request, scenes, name, res):

@@ -7,30 +7,43 @@ test of a box then splits into a per-column interval and a per-row interval,
 
     near = max(col_near[c], row_near[r]),   far = min(col_far[c], row_far[r]),
 
-so each object costs a handful of operations per pixel on top of O(H + W) work — an exact
+each one two products with the (constant) inverse ray components and a min/max — an exact
 intersection, no sampling.  The depth test against the frame's current depth composes objects
 in any order.  Small objects also leave their area coverage in the colour (anti-aliasing), so a
 target a pixel wide still changes the image even where no pixel centre hits it, and
 :func:`subpixel_label` gives such an object the pixel holding its projected centre, so the
 teacher's mask can show it (a per-pixel splat after the loop, via dynamic slices, was tried: the
 batched scatter made the frame 2.5× slower).
+
+Two stages: :func:`object_scalars` reduces each box to a few numbers (its camera-aligned extent,
+projected rectangle, face colours, whether it can be in view), fenced into one small buffer;
+:func:`compose_scalars` is the per-pixel pass.  Without the fence XLA fuses the scalar maths
+(corner projections, shading) into the per-pixel loop and redoes it for every pixel.
 """
 
 from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
+from gtajax.render.packed import materialize
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
 
 
+def _inverse(d):
+    """1/d for ray components; a (never seen) exact zero becomes ±1e12, an effectively parallel ray."""
+    d = np.where(np.abs(d) < 1e-12, 1e-12, d)
+    return (1.0 / d).astype(np.float32)
+
+
 class RayTables:
-    """Per-resolution constants: column and row ray components, and pixel edges for coverage."""
+    """Per-resolution constants: column and row ray components, their inverses and signs."""
 
     def __init__(self, resolution: int):
         self.resolution = resolution
@@ -40,25 +53,103 @@ class RayTables:
         self.u = u  # [W]
         self.fwd = fwd  # [4, H]
         self.up = up  # [4, H]
+        self.inv_u, self.inv_fwd, self.inv_up = _inverse(u), _inverse(fwd), _inverse(up)
         self.pitch = np.radians(camera.PITCH_DEG).astype(np.float32)
         self.tan = float(np.tan(np.radians(camera.FOV_DEG) / 2))
 
 
-def _slab(lo, hi, d):
-    """Interval of t where ``lo <= t·d <= hi`` (lo/hi relative to the origin)."""
-    safe = jnp.where(d == 0, 1.0, d)
-    t1 = lo / safe
-    t2 = hi / safe
-    inside = (lo <= 0) & (hi >= 0)
-    near = jnp.where(d == 0, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
-    far = jnp.where(d == 0, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
-    return near, far
+# rows of object_scalars' buffer (float32; the colour rows hold packed uint32 bits)
+(LAT_LO, LAT_HI, F_LO, F_HI, Y_LO, Y_HI, U0, U1, V0, V1, Z_MIN, SMALL,
+ COL_POS, COL_NEG, VERT_POS, VERT_NEG, FWD_POS, FWD_NEG) = range(18)
+NUM_SCALARS = 18
+_HIDDEN_Y = 1e30  # a hidden box is moved far above the camera: its vertical slab is empty for every ray
 
 
-def _coverage(a, b, n):
-    """Fraction of each of ``n`` unit pixel intervals [i, i+1) covered by [a, b]."""
-    i = jnp.arange(n, dtype=jnp.float32)
-    return jnp.clip(jnp.minimum(b, i + 1) - jnp.maximum(a, i), 0.0, 1.0)
+def object_scalars(tables: RayTables, cam, yaw, pitch, lo, hi, rgb, cls, visible=None):
+    """float32 [NUM_SCALARS, O], fenced: per box, its camera-aligned extent (lateral, forward,
+    vertical lo/hi, metres), the bounding rectangle of its projected corners (pixels), its nearest
+    corner's depth, SMALL (1.0: in front and narrower than AA_MAX_PIXELS both ways, so it
+    anti-aliases), and its six face colours (packed uint32 bits: the lateral faces seen by rays
+    with u > 0 / u < 0, top / bottom, the two forward faces).  A hidden box gets an empty vertical slab, so the pixel pass needs no visibility test.
+    """
+    th = jnp.asarray(tables.pitch)[pitch]
+    box = _camera_box(tables, cam, yaw, lo, hi)
+    u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.cos(th), jnp.sin(th))
+    y_lo, y_hi = box[4], box[5]
+    if visible is not None:
+        small = small & visible
+        y_lo, y_hi = jnp.where(visible, y_lo, _HIDDEN_Y), jnp.where(visible, y_hi, _HIDDEN_Y)
+    ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
+    pos_r = (jnp.asarray(camera.RIGHT_SIGN)[yaw] > 0).astype(jnp.int32)
+    ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
+    pos_f = (jnp.asarray(camera.FORWARD_SIGN)[yaw] > 0).astype(jnp.int32)
+    shade = jnp.asarray(FACE_SHADE)
+    # a face is lit by FACE_SHADE[axis, world sign of the ray]; rays with u > 0 go along +right
+    colours = [pack(*[shade_rgb(rgb[..., k], shade[a, sgn]) for k in range(3)], cls)
+               for a, sgn in ((ax_r, pos_r), (ax_r, 1 - pos_r), (1, 1), (1, 0), (ax_f, pos_f), (ax_f, 1 - pos_f))]
+    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    u32 = lambda x: jax.lax.bitcast_convert_type(f(x), jnp.uint32)  # noqa: E731
+    rows = [u32(x) for x in (*box[:4], y_lo, y_hi, u0, u1, v0, v1, z_min, small)] + colours
+    return jax.lax.bitcast_convert_type(materialize(_stack([jnp.broadcast_to(r, z_min.shape) for r in rows])),
+                                        jnp.float32)
+
+
+def _stack(xs):
+    """``jnp.stack(xs)`` written as a concatenate: under ``vmap`` jnp.stack builds [k, batch, …]
+    and transposes it, which the fence then turns into a real (slow) transpose copy."""
+    return jnp.concatenate([x[None] for x in xs])
+
+
+def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, ids=None, antialias: bool = True):
+    """The per-pixel pass: the boxes of ``sc`` (:func:`object_scalars`, [NUM_SCALARS, m]) onto a
+    frame, in column order.  ``ids`` [m] (default 0..m−1) is what ``owner`` records per box.
+
+    Returns (rgbc, depth, owner [H, W], −1 where no box's pixel centre is seen)."""
+    n = tables.resolution
+    m = sc.shape[1]
+    ids = jnp.arange(m, dtype=jnp.int32) if ids is None else ids
+    bits = jax.lax.bitcast_convert_type(sc, jnp.uint32)
+    iu = jnp.asarray(tables.inv_u)[None, :]
+    ifw = jnp.asarray(tables.inv_fwd)[pitch][:, None]
+    iup = jnp.asarray(tables.inv_up)[pitch][:, None]
+    u_pos = jnp.asarray(tables.u > 0)[None, :]
+    up_pos = jnp.asarray(tables.up > 0)[pitch][:, None]
+    fw_pos = jnp.asarray(tables.fwd > 0)[pitch][:, None]
+    col = jnp.arange(n, dtype=jnp.float32)[None, :]
+    row = jnp.arange(n, dtype=jnp.float32)[:, None]
+    owner = jnp.full((n, n), -1, jnp.int32)
+    # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
+    aa_w = jnp.zeros((n, n), jnp.float32)
+    aa_px = rgbc
+    for o in range(m):
+        s = sc[:, o]
+        cn, cf = _interval(s[LAT_LO] * iu, s[LAT_HI] * iu)
+        fn, ff = _interval(s[F_LO] * ifw, s[F_HI] * ifw)
+        vn, vf = _interval(s[Y_LO] * iup, s[Y_HI] * iup)
+        rn, rf = jnp.maximum(fn, vn), jnp.minimum(ff, vf)
+        near = jnp.maximum(cn, rn)
+        hit = (near <= jnp.minimum(cf, rf)) & (near > 0) & (near < depth)
+        # face shading: the lateral face when the column slab is entered last, else top/bottom or front
+        row_px = jnp.where(vn >= fn, jnp.where(up_pos, bits[VERT_POS, o], bits[VERT_NEG, o]),
+                           jnp.where(fw_pos, bits[FWD_POS, o], bits[FWD_NEG, o]))
+        px = jnp.where(cn > rn, jnp.where(u_pos, bits[COL_POS, o], bits[COL_NEG, o]), row_px)
+        if antialias:
+            cov_c = jnp.clip(jnp.minimum(s[U1], col + 1) - jnp.maximum(s[U0], col), 0.0, 1.0)
+            cov_r = jnp.clip(jnp.minimum(s[V1], row + 1) - jnp.maximum(s[V0], row), 0.0, 1.0) * s[SMALL]
+            w = jnp.where(s[Z_MIN] < depth, cov_r * cov_c, 0.0)
+            better = w > aa_w
+            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
+            aa_px = jnp.where(better, px, aa_px)
+        rgbc = jnp.where(hit, px, rgbc)
+        depth = jnp.where(hit, near, depth)
+        owner = jnp.where(hit, ids[o], owner)
+    if antialias and m:
+        rgbc = _blend(rgbc, aa_px, aa_w)
+    return rgbc, depth, owner
+
+
+def _interval(t1, t2):
+    return jnp.minimum(t1, t2), jnp.maximum(t1, t2)
 
 
 def compose(
@@ -75,7 +166,8 @@ def compose(
     visible=None,
     antialias: bool = True,
 ):
-    """Add object boxes to one frame.
+    """Add object boxes to one frame (every box, no culling: the reference the culled batch
+    renderer must equal).
 
     Args:
       rgbc: uint32 [H, W] packed colour+class of the static scene; depth: float32 [H, W].
@@ -87,93 +179,48 @@ def compose(
       pixel centre shows it in the final image (after all depth tests); per pixel, the index of
       the object its centre shows (−1: none).
     """
-    n = tables.resolution
-    ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
-    sg_r = jnp.asarray(camera.RIGHT_SIGN, jnp.float32)[yaw]
-    ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
-    sg_f = jnp.asarray(camera.FORWARD_SIGN, jnp.float32)[yaw]
-    u = jnp.asarray(tables.u)
-    fw = jnp.asarray(tables.fwd)[pitch]
-    up = jnp.asarray(tables.up)[pitch]
-    th = jnp.asarray(tables.pitch)[pitch]
-    ct, st = jnp.cos(th), jnp.sin(th)
-    num = lo.shape[0]
-    owner = jnp.full((n, n), -1, jnp.int32)
-    # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
-    aa_w = jnp.zeros((n, n), jnp.float32)
-    aa_px = rgbc
-    for o in range(num):
-        lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi = _camera_box(tables, cam, yaw, lo[o], hi[o])
-        cn, cf = _slab(lat_lo, lat_hi, u)  # [W]
-        fn, ff = _slab(f_lo, f_hi, fw)  # [H]
-        vn, vf = _slab(y_lo, y_hi, up)  # [H]
-        rn = jnp.maximum(fn, vn)
-        rf = jnp.minimum(ff, vf)
-        # face shading: lateral face (column term), else vertical or forward face (row term)
-        col_shade = jnp.asarray(FACE_SHADE)[ax_r, (u * sg_r > 0).astype(jnp.int32)]
-        row_vert = vn >= fn
-        row_shade = jnp.where(
-            row_vert,
-            jnp.asarray(FACE_SHADE)[1, (up > 0).astype(jnp.int32)],
-            jnp.asarray(FACE_SHADE)[ax_f, (fw * sg_f > 0).astype(jnp.int32)],
-        )
-        col_px = pack(*[shade_rgb(rgb[o, c], col_shade) for c in range(3)], jnp.broadcast_to(cls[o], (n,)))
-        row_px = pack(*[shade_rgb(rgb[o, c], row_shade) for c in range(3)], jnp.broadcast_to(cls[o], (n,)))
-        near = jnp.maximum(cn[None, :], rn[:, None])
-        far = jnp.minimum(cf[None, :], rf[:, None])
-        hit = (near <= far) & (near > 0) & (near < depth)
-        if visible is not None:
-            hit = hit & visible[o]
-        px = jnp.where(cn[None, :] > rn[:, None], col_px[None, :], row_px[:, None])
-        if antialias:
-            cov_r, cov_c, z_min = _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
-            if visible is not None:
-                cov_r = jnp.where(visible[o], cov_r, 0.0)
-            w = jnp.where(z_min < depth, cov_r[:, None] * cov_c[None, :], 0.0)
-            better = w > aa_w
-            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
-            aa_px = jnp.where(better, px, aa_px)
-        rgbc = jnp.where(hit, px, rgbc)
-        depth = jnp.where(hit, near, depth)
-        owner = jnp.where(hit, o, owner)
-    if antialias:
-        rgbc = _blend(rgbc, aa_px, aa_w)
-    hit_any = jnp.any(owner[None, :, :] == jnp.arange(num)[:, None, None], axis=(1, 2))
+    sc = object_scalars(tables, cam, yaw, pitch, lo, hi, rgb, cls, visible)
+    rgbc, depth, owner = compose_scalars(tables, rgbc, depth, pitch, sc, antialias=antialias)
+    hit_any = jnp.any(owner[None, :, :] == jnp.arange(lo.shape[0])[:, None, None], axis=(1, 2))
     return rgbc, depth, hit_any, owner
 
 
 def _camera_box(tables, cam, yaw, lo, hi):
-    """A world box in camera-aligned coordinates: (lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi)."""
+    """World boxes [..., 3] in camera-aligned coordinates: (lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi) [...]."""
     ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
     sg_r = jnp.asarray(camera.RIGHT_SIGN, jnp.float32)[yaw]
     ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
     sg_f = jnp.asarray(camera.FORWARD_SIGN, jnp.float32)[yaw]
     rel_lo, rel_hi = lo - cam, hi - cam
-    a, b = sg_r * rel_lo[ax_r], sg_r * rel_hi[ax_r]
-    c, d = sg_f * rel_lo[ax_f], sg_f * rel_hi[ax_f]
-    return jnp.minimum(a, b), jnp.maximum(a, b), jnp.minimum(c, d), jnp.maximum(c, d), rel_lo[1], rel_hi[1]
+    a, b = sg_r * rel_lo[..., ax_r], sg_r * rel_hi[..., ax_r]
+    c, d = sg_f * rel_lo[..., ax_f], sg_f * rel_hi[..., ax_f]
+    return jnp.minimum(a, b), jnp.maximum(a, b), jnp.minimum(c, d), jnp.maximum(c, d), rel_lo[..., 1], rel_hi[..., 1]
+
+
+def subpixel_from_scalars(tables: RayTables, depth, s):
+    """bool [H, W]: the pixel holding the projected centre of a box narrower than AA_MAX_PIXELS,
+    when nothing nearer than the box's nearest corner covers that pixel (``depth`` is the final
+    frame's; ``s`` [NUM_SCALARS] is the box's column of :func:`object_scalars`).  Pixel-centre
+    hits can miss such a box entirely (an apple 3 m away is half a pixel at 32 px); with this
+    pixel added, its object mask is never empty while it is in view.  A few ops per pixel."""
+    n = tables.resolution
+    r = jnp.where(s[SMALL] > 0, jnp.floor((s[V0] + s[V1]) / 2).astype(jnp.int32), -1)
+    c = jnp.floor((s[U0] + s[U1]) / 2).astype(jnp.int32)
+    idx = jnp.arange(n, dtype=jnp.int32)
+    return (idx == r)[:, None] & (idx == c)[None, :] & (s[Z_MIN] < depth)
 
 
 def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
-    """bool [H, W]: the pixel holding the projected centre of a box narrower than AA_MAX_PIXELS,
-    when nothing nearer than the box's nearest corner covers that pixel (``depth`` is the final
-    frame's).  Pixel-centre hits can miss such a box entirely (an apple 3 m away is half a pixel
-    at 32 px); with this pixel added, its object mask is never empty while it is in view.
-    O(H + W) plus two ops per pixel, for one box (the env labels its target only)."""
-    n = tables.resolution
-    th = jnp.asarray(tables.pitch)[pitch]
-    box = _camera_box(tables, cam, yaw, lo, hi)
-    u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.cos(th), jnp.sin(th))
-    r = jnp.floor((v0 + v1) / 2).astype(jnp.int32)
-    c = jnp.floor((u0 + u1) / 2).astype(jnp.int32)
-    idx = jnp.arange(n, dtype=jnp.int32)
-    at = ((idx == r) & small)[:, None] & (idx == c)[None, :]
-    return at & (z_min < depth)
+    """:func:`subpixel_from_scalars` for one box ``lo``, ``hi`` [3]."""
+    zero = jnp.zeros((1,), jnp.int32)
+    sc = object_scalars(tables, cam, yaw, pitch, lo[None], hi[None], jnp.zeros((1, 3), jnp.int32), zero)
+    return subpixel_from_scalars(tables, depth, sc[:, 0])
 
 
 def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
     """Bounding rectangle (pixels) of a box's 8 projected corners, its nearest corner depth, and
-    whether it is in front of the camera and narrower than AA_MAX_PIXELS both ways."""
+    whether it is in front of the camera and narrower than AA_MAX_PIXELS both ways (elementwise
+    over boxes)."""
     n = tables.resolution
     scale = n / (2 * tables.tan)
     us, vs, zs = [], [], []
@@ -186,24 +233,11 @@ def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
                 us.append(lat / zz * scale + n / 2)
                 vs.append(n / 2 - yc / zz * scale)
                 zs.append(z)
-    mn = lambda xs: functools.reduce(jnp.minimum, xs)  # noqa: E731  (scalar chains, not reductions)
+    mn = lambda xs: functools.reduce(jnp.minimum, xs)  # noqa: E731  (elementwise chains, not reductions)
     mx = lambda xs: functools.reduce(jnp.maximum, xs)  # noqa: E731
     u0, u1, v0, v1, z_min = mn(us), mx(us), mn(vs), mx(vs), mn(zs)
     small = (z_min > 0.05) & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
     return u0, u1, v0, v1, z_min, small
-
-
-def _small_coverage(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
-    """Separable pixel coverage (rows [H], columns [W]) of a box narrower than AA_MAX_PIXELS.
-
-    The box's 8 corners (camera-aligned coordinates) are projected; the coverage of their
-    bounding rectangle is zero unless the box is in front of the camera and small.  Returns also
-    the nearest corner depth for the depth test.
-    """
-    n = tables.resolution
-    u0, u1, v0, v1, z_min, small = _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st)
-    cov_r = jnp.where(small, _coverage(v0, v1, n), 0.0)
-    return cov_r, _coverage(u0, u1, n), z_min
 
 
 def _blend(rgbc, px, w):
