@@ -25,20 +25,23 @@ def sample_placement(key: jax.Array, num_slots: jax.Array) -> Placement:
 
     Sequential sampling without replacement: the i-th draw is uniform over the ``n − i`` slots
     not yet taken, decoded by stepping over the taken ones in ascending order — O(7²) scalar
-    work instead of a sort over all slots (this runs every step for the optimistic reset).
+    work instead of a sort over all slots (this runs every step for the optimistic reset).  The
+    taken slots are kept in ascending order by insertion, so the step has no sort op at all.
     """
     k1, k2 = jax.random.split(key)
     m = objects.NUM_CATEGORIES
     u = jax.random.uniform(k1, (m,))
     n = jnp.asarray(num_slots, jnp.int32)
-    big = jnp.int32(2**30)
-    taken = jnp.full((m,), big, jnp.int32)
+    ascending = jnp.full((m,), 2**30, jnp.int32)  # the slots taken so far, ascending; 2**30 pads
+    drawn = []
     for i in range(m):
         x = jnp.minimum(jnp.floor(u[i] * (n - i)).astype(jnp.int32), n - i - 1)
-        for c in range(i):  # ascending order of the taken ones
-            x = x + (x >= jnp.sort(taken)[c])
-        taken = taken.at[i].set(x)
-    slot = taken
+        for c in range(i):
+            x = x + (x >= ascending[c])
+        drawn.append(x)
+        before = jnp.concatenate([jnp.full((1,), -1, jnp.int32), ascending[:-1]])
+        ascending = jnp.where(ascending < x, ascending, jnp.where(before < x, x, before))
+    slot = jnp.concatenate([x[None] for x in drawn])
     sizes = jnp.asarray(objects.PALETTE_SIZES)
     colour = jnp.floor(jax.random.uniform(k2, (objects.NUM_CATEGORIES,)) * sizes).astype(jnp.int32)
     return Placement(slot, jnp.minimum(colour, sizes - 1))

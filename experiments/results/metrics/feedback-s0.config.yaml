@@ -45,3 +45,7 @@ quiet: true
 checkpoint_every: 50
 log_every: 1
 cpu_devices: 0
+distributed: false
+coordinator: ''
+num_processes: 0
+process_id: -1

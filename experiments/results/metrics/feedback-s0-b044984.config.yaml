@@ -1,0 +1,47 @@
+curriculum: feedback
+seed: 0
+total_steps: 10000000
+num_envs: 512
+num_steps: 32
+num_minibatches: 16
+update_epochs: 4
+lr: 0.001
+anneal_lr: true
+adam_eps: 1.0e-05
+gamma: 0.99
+gae_lambda: 0.95
+clip_eps: 0.1
+clip_vloss: true
+vf_coef: 0.5
+ent_coef: 0.01
+max_grad_norm: 0.5
+norm_adv: true
+resolution: 32
+split: both_seen
+scenes: builtin
+kitchens: []
+categories: []
+max_episode_steps: 500
+success_reward: 10.0
+step_penalty: 0.01
+reward_shaping: 0.0
+encoder:
+- 8
+- 16
+encoder_patches:
+- 4
+- 2
+encoder_dense: 0
+target_proj: 32
+feedback_proj: 32
+gru_size: 128
+backbone:
+- 128
+- 128
+stop_bias: 0.0
+out: experiments/runs/feedback-s0
+resume: false
+quiet: true
+checkpoint_every: 50
+log_every: 1
+cpu_devices: 0
