@@ -480,6 +480,8 @@ def test_feedback_modes_case_by_case(mode, env_factory, env_params, env_scenes, 
     state = build_states(base, cases, offsets, n_slots, env.num_actions)
     obs, st, r, d, info, keys = run_steps(env, env_params, state, actions_for(batch, acts))[0]
     target_mask = (obs["pixels"] >> 31).astype(bool)
+    if mode == "noisy":  # the pixels' target bit (what the policy reads) is the noisy mask
+        noisy_bit, target_mask = target_mask, info["target_mask"]
     assert not d[:9].any()
     for i, (asked, teacher, in_view) in enumerate(flags):
         tm = target_mask[i]
@@ -494,9 +496,10 @@ def test_feedback_modes_case_by_case(mode, env_factory, env_params, env_scenes, 
         elif mode == "binary":
             assert obs["feedback"][i] == ((1.0 if in_view else 0.0) if answered else -1.0), i
         elif mode == "noisy":
+            k_obs = jax.random.split(keys[i])[1]  # the step's observation key
+            want = np.asarray(fb.perturb_mask(k_obs, jnp.asarray(tm)))
+            assert (noisy_bit[i] == want).all(), i
             if answered and in_view:
-                k_obs = jax.random.split(keys[i])[1]  # the step's observation key
-                want = np.asarray(fb.perturb_mask(k_obs, jnp.asarray(tm)))
                 assert (obs["mask"][i] == want).all() and want.any(), i
             else:
                 assert not obs["mask"][i].any(), i
@@ -721,6 +724,10 @@ def _compare(ref, rs, i, a, res, o, sn, r, d, info, mode, keys, offsets, t, erro
         err("target visible", s.target_visible, sn.target_visible[i])
     # the observation
     jm = (o["pixels"][i] >> 31).astype(bool)
+    if mode == "noisy":  # the pixels carry the noisy mask, what the policy's mask channel reads
+        if ri["kind"] == "ask" and not (rterm or rtrunc) and not (jm == ro["mask"]).all():
+            err("noisy mask in the pixels", int(ro["mask"].sum()), int(jm.sum()))
+        jm = info["target_mask"][i]
     if not (jm == ro["target_mask"]).all():
         err("target mask pixels", int(ro["target_mask"].sum()), int(jm.sum()))
     if not (_rgb565(ro["rgb"]) == o["rgb"][i]).all():

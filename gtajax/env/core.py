@@ -235,6 +235,9 @@ class ObjectNavEnv:
             m = target_mask
             if cfg.feedback == "noisy":
                 m = fb.perturb_mask(key, m)
+                # the policy reads the mask from the pixels' target bit: the teacher's noisy mask
+                # replaces it there (success and in-view tests used the clean bit before this)
+                obs["pixels"] = (px & jnp.uint32(0x7FFFFFFF)) | (m.astype(jnp.uint32) << 31)
             obs["mask"] = (m & asked_ok).astype(jnp.float32)
         elif cfg.feedback == "binary":
             obs["feedback"] = jnp.where(asked_ok, in_view.astype(jnp.float32), -1.0)
@@ -393,6 +396,8 @@ class ObjectNavEnv:
         obs = self._observe(k_obs, new_state, params, px, shown)
         # the frame (and these two) belong to the new state: the fresh episode's start where done
         info["target_visible"] = target_visible
+        if cfg.feedback == "noisy":  # the observation's target bit is the noisy mask; the clean one
+            info["target_mask"] = packed.unpack_mask(px)
         if classes is not None:
             info["classes"] = classes
         return obs, new_state, reward, done, info

@@ -4,7 +4,8 @@ Training frames travel as one ``uint32`` per pixel::
 
     bits  0–15  RGB565 colour
     bits 16–30  planar depth in millimetres (0 … 32.767 m)
-    bit  31     target mask (the pixel shows the episode's target)
+    bit  31     target mask (the pixel shows the episode's target; in the env's ``noisy`` feedback
+                mode its observation carries the teacher's perturbed mask here, what the policy reads)
 
 Composing a frame is a long chain of cheap element-wise selects; XLA on CPU happily fuses such a
 chain into *every* consumer, so reading colour, depth and mask separately would re-run the whole
