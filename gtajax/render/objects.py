@@ -43,7 +43,7 @@ def _inverse(d):
 
 
 class RayTables:
-    """Per-resolution constants: column and row ray components, their inverses and signs."""
+    """Per-resolution constants: column and row ray components and their inverses."""
 
     def __init__(self, resolution: int):
         self.resolution = resolution
@@ -70,7 +70,8 @@ def object_scalars(tables: RayTables, cam, yaw, pitch, lo, hi, rgb, cls, visible
     vertical lo/hi, metres), the bounding rectangle of its projected corners (pixels), its nearest
     corner's depth, SMALL (1.0: in front and narrower than AA_MAX_PIXELS both ways, so it
     anti-aliases), and its six face colours (packed uint32 bits: the lateral faces seen by rays
-    with u > 0 / u < 0, top / bottom, the two forward faces).  A hidden box gets an empty vertical slab, so the pixel pass needs no visibility test.
+    with u > 0 / u < 0, top / bottom, the two forward faces).  A hidden box gets an empty
+    vertical slab, so the pixel pass needs no visibility test.
     """
     th = jnp.asarray(tables.pitch)[pitch]
     box = _camera_box(tables, cam, yaw, lo, hi)
@@ -100,14 +101,12 @@ def _stack(xs):
     return jnp.concatenate([x[None] for x in xs])
 
 
-def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, ids=None, antialias: bool = True):
-    """The per-pixel pass: the boxes of ``sc`` (:func:`object_scalars`, [NUM_SCALARS, m]) onto a
-    frame, in column order.  ``ids`` [m] (default 0..m−1) is what ``owner`` records per box.
+def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool = True):
+    """The per-pixel pass: the boxes of ``sc`` (:func:`object_scalars`, [NUM_SCALARS, O]) onto a
+    frame, in column order.
 
-    Returns (rgbc, depth, owner [H, W], −1 where no box's pixel centre is seen)."""
+    Returns (rgbc, depth, owner [H, W]: the box index each pixel centre shows, −1: none)."""
     n = tables.resolution
-    m = sc.shape[1]
-    ids = jnp.arange(m, dtype=jnp.int32) if ids is None else ids
     bits = jax.lax.bitcast_convert_type(sc, jnp.uint32)
     iu = jnp.asarray(tables.inv_u)[None, :]
     ifw = jnp.asarray(tables.inv_fwd)[pitch][:, None]
@@ -121,7 +120,7 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, ids=None, antiali
     # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
     aa_w = jnp.zeros((n, n), jnp.float32)
     aa_px = rgbc
-    for o in range(m):
+    for o in range(sc.shape[1]):
         s = sc[:, o]
         cn, cf = _interval(s[LAT_LO] * iu, s[LAT_HI] * iu)
         fn, ff = _interval(s[F_LO] * ifw, s[F_HI] * ifw)
@@ -142,8 +141,8 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, ids=None, antiali
             aa_px = jnp.where(better, px, aa_px)
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
-        owner = jnp.where(hit, ids[o], owner)
-    if antialias and m:
+        owner = jnp.where(hit, o, owner)
+    if antialias:
         rgbc = _blend(rgbc, aa_px, aa_w)
     return rgbc, depth, owner
 
@@ -166,8 +165,7 @@ def compose(
     visible=None,
     antialias: bool = True,
 ):
-    """Add object boxes to one frame (every box, no culling: the reference the culled batch
-    renderer must equal).
+    """Add object boxes to one frame.
 
     Args:
       rgbc: uint32 [H, W] packed colour+class of the static scene; depth: float32 [H, W].
@@ -197,24 +195,19 @@ def _camera_box(tables, cam, yaw, lo, hi):
     return jnp.minimum(a, b), jnp.maximum(a, b), jnp.minimum(c, d), jnp.maximum(c, d), rel_lo[..., 1], rel_hi[..., 1]
 
 
-def subpixel_from_scalars(tables: RayTables, depth, s):
-    """bool [H, W]: the pixel holding the projected centre of a box narrower than AA_MAX_PIXELS,
-    when nothing nearer than the box's nearest corner covers that pixel (``depth`` is the final
-    frame's; ``s`` [NUM_SCALARS] is the box's column of :func:`object_scalars`).  Pixel-centre
-    hits can miss such a box entirely (an apple 3 m away is half a pixel at 32 px); with this
-    pixel added, its object mask is never empty while it is in view.  A few ops per pixel."""
+def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
+    """bool [H, W]: the pixel holding the projected centre of box ``lo``, ``hi`` [3] when it is
+    narrower than AA_MAX_PIXELS, and nothing nearer than the box's nearest corner covers that pixel
+    (``depth`` is the final frame's).  Pixel-centre hits can miss such a box entirely (an apple 3 m
+    away is half a pixel at 32 px); with this pixel added, its object mask is never empty while it
+    is in view.  The box goes through :func:`object_scalars` for its fence; a few ops per pixel."""
     n = tables.resolution
+    zero = jnp.zeros((1,), jnp.int32)
+    s = object_scalars(tables, cam, yaw, pitch, lo[None], hi[None], jnp.zeros((1, 3), jnp.int32), zero)[:, 0]
     r = jnp.where(s[SMALL] > 0, jnp.floor((s[V0] + s[V1]) / 2).astype(jnp.int32), -1)
     c = jnp.floor((s[U0] + s[U1]) / 2).astype(jnp.int32)
     idx = jnp.arange(n, dtype=jnp.int32)
     return (idx == r)[:, None] & (idx == c)[None, :] & (s[Z_MIN] < depth)
-
-
-def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
-    """:func:`subpixel_from_scalars` for one box ``lo``, ``hi`` [3]."""
-    zero = jnp.zeros((1,), jnp.int32)
-    sc = object_scalars(tables, cam, yaw, pitch, lo[None], hi[None], jnp.zeros((1, 3), jnp.int32), zero)
-    return subpixel_from_scalars(tables, depth, sc[:, 0])
 
 
 def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
