@@ -129,8 +129,9 @@ def rollout_fn(env, steps: int):
             b = states.t.shape[0]
             actions = jax.random.randint(ka, (b,), 0, n_actions)
             obs, states, reward, done, info = step(jax.random.split(ks, b), states, actions, params)
-            # keep the observation alive: a checksum of the packed pixels and the feedback mask
-            acc = acc + jnp.sum(obs["pixels"]) + jnp.sum(obs["mask"]).astype(jnp.uint32)
+            # keep the observation alive as the trainer consumes it: the packed pixels (their target
+            # bit is the feedback mask; the float obs["mask"] decoded from it is for gym users)
+            acc = acc + jnp.sum(obs["pixels"])
             return (key, states, acc, eps + jnp.sum(done)), None
 
         init = (key, states, jnp.uint32(0), jnp.int32(0))

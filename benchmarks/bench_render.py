@@ -37,8 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render import packed
-from gtajax.render.frame import compose_objects, ray_tables, static_cached, static_direct, target_mask
+from gtajax.render.frame import compose_objects, packed_view, ray_tables, static_cached, static_direct
 from gtajax.render.objects import compose
 from gtajax.scene import build_scene
 from gtajax.world import objects
@@ -116,9 +115,7 @@ def cached_frame_fn(resolution: int, variant: str = "full"):
             rgbc, depth, _, _ = compose_objects(tables, rgbc, depth, cams[cell], yaw, pitch, slots, placement)
             return rgbc, depth
         if variant == "packed":  # the env's hot-path format: one fenced uint32 per pixel
-            rgbc, depth, _, owner = compose_objects(tables, rgbc, depth, cams[cell], yaw, pitch, slots, placement)
-            mask = target_mask(tables, depth, owner, cams[cell], yaw, pitch, slots, placement, 0)
-            return packed.materialize(packed.pack_frame(rgbc, depth, mask))
+            return packed_view(cache_rgbc, cache_depth, pose, cams[cell], yaw, pitch, slots, placement, 0, resolution)
         lo, hi = object_boxes(slots, placement)
         rgb = object_colours(placement)
         cls = jnp.asarray(objects.OBJECT_CLASS_IDS)

@@ -37,7 +37,7 @@ from gtajax.env import language
 from gtajax.env.bank import Bank, build_bank
 from gtajax.env.splits import check_split, split_categories, split_kitchens
 from gtajax.render import camera, packed
-from gtajax.render.frame import compose_objects, ray_tables, target_mask
+from gtajax.render.frame import packed_view
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.world import objects
 from gtajax.world.placement import Placement, object_centres, sample_placement
@@ -125,6 +125,13 @@ class EnvState(NamedTuple):
     stats: EpisodeStats
 
 
+def _distance(a, b):
+    """Euclidean distance over the last axis (of length 3), written out: ``jnp.linalg.norm`` over
+    [envs, slots, 3] compiles to a single-threaded reduction, 10 % of an env step here."""
+    d = a - b
+    return jnp.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+
 def _zeros_stats() -> EpisodeStats:
     z = jnp.float32(0.0)
     i = jnp.int32(0)
@@ -204,19 +211,10 @@ class ObjectNavEnv:
         With ``with_classes`` also return the semantic classes [H, W] (uint8), from a second pass.
         """
         b = params.bank
-        n = self.resolution
         pose = (state.cell * camera.NUM_YAWS + state.yaw) * camera.NUM_PITCHES + state.pitch
-        rgbc = b.cache_rgbc[pose].reshape(n, n)
-        depth = b.cache_depth[pose].reshape(n, n)
-        cam, slots = b.cams[state.cell], b.slots[state.kitchen]
-        rgbc, depth, _, owner = compose_objects(ray_tables(n), rgbc, depth, cam, state.yaw, state.pitch, slots,
-                                                state.placement)
-        mask = target_mask(ray_tables(n), depth, owner, cam, state.yaw, state.pitch, slots, state.placement,
-                           state.target)
-        px = packed.materialize(packed.pack_frame(rgbc, depth, mask))
-        if not with_classes:
-            return px, None
-        return px, packed.materialize((rgbc >> 24).astype(jnp.uint8))
+        out = packed_view(b.cache_rgbc, b.cache_depth, pose, b.cams[state.cell], state.yaw, state.pitch,
+                          b.slots[state.kitchen], state.placement, state.target, self.resolution, with_classes)
+        return out if with_classes else (out, None)
 
     def _observe(self, key, state: EnvState, params: EnvParams, px, asked_ok):
         """Observation dict for the policy: ``pixels`` (packed) plus its decoded channels."""
@@ -244,7 +242,7 @@ class ObjectNavEnv:
         elif cfg.feedback == "language":
             cam = params.bank.cams[state.cell]
             centre = object_centres(params.bank.slots[state.kitchen], state.placement)[state.target]
-            close = jnp.linalg.norm(centre - cam) <= SUCCESS_DISTANCE
+            close = _distance(centre, cam) <= SUCCESS_DISTANCE
             idx = language.feedback_sentence_index(
                 asked_ok, True, in_view, state.target, state.placement.colour[state.target], close,
                 language.position_cell(target_mask),
@@ -285,7 +283,7 @@ class ObjectNavEnv:
 
         # --- success: Stop while the target is visible within 1.0 m (camera to target centre)
         centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
-        near = jnp.linalg.norm(centre - b.cams[state.cell]) <= SUCCESS_DISTANCE
+        near = _distance(centre, b.cams[state.cell]) <= SUCCESS_DISTANCE
         stop = a == STOP
         success = stop & state.target_visible & near
         asked = a == ASK
@@ -297,7 +295,7 @@ class ObjectNavEnv:
         vis = b.visible[pose]
         slot_pos = b.slots[state.kitchen]
         mask = b.slot_mask[state.kitchen]
-        psi = unc.decay(jnp.linalg.norm(slot_pos - b.cams[new_cell], axis=-1), cfg.alpha, cfg.beta)
+        psi = unc.decay(_distance(slot_pos, b.cams[new_cell]), cfg.alpha, cfg.beta)
         nav = (a >= MOVE_AHEAD) & (a < STOP)
         kind = jnp.where(nav, unc.NAV, jnp.where(asked_ok, unc.ASK, unc.NONE))
         lam_before = unc.uncertainty(state.phi, mask)

@@ -22,6 +22,7 @@ import numpy as np
 
 from gtajax.render import camera
 from gtajax.render.objects import RayTables, compose, subpixel_label
+from gtajax.render.packed import fenced, pack_frame
 from gtajax.render.shading import unpack_class, unpack_rgb
 from gtajax.render.static import pose_rays, render_rays
 from gtajax.world import objects
@@ -66,6 +67,28 @@ def static_direct(static, cam, yaw, pitch, resolution: int):
 def static_cached(cache_rgbc, cache_depth, pose, resolution: int):
     """Static packed frame and depth [H, W] gathered from the per-pose cache."""
     return cache_rgbc[pose].reshape(resolution, resolution), cache_depth[pose].reshape(resolution, resolution)
+
+
+def packed_view(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, placement: Placement, target,
+                resolution: int, with_classes: bool = False):
+    """The hot path's frame: the cached static view, the placement's objects and the target's mask
+    as packed pixels (``gtajax.render.packed``), uint32 [H, W]; with ``with_classes`` also the
+    semantic classes, uint8 [H, W].
+
+    The whole frame is one fenced computation (:func:`gtajax.render.packed.fenced`): the gather
+    from the cache fuses into the pixel pass, the pass writes its result in place, and consumers
+    read the buffer instead of re-running the ray–box chain (measured: ×1.5 frames/s at 32 px
+    against fencing the packed result with a copy)."""
+
+    def body(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target):
+        tables = ray_tables(resolution)
+        rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+        rgbc, depth, _, owner = compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement)
+        mask = target_mask(tables, depth, owner, cam, yaw, pitch, slots, placement, target)
+        px = pack_frame(rgbc, depth, mask)
+        return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
+
+    return fenced(body)(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target)
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cached"))

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.packed import materialize
+from gtajax.render.packed import fenced, materialize
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
@@ -105,37 +105,28 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
     """The per-pixel pass: the boxes of ``sc`` (:func:`object_scalars`, [NUM_SCALARS, O]) onto a
     frame, in column order.
 
+    Everything that depends on the column alone or the row alone (each box's column and row slab
+    intervals, the face colour each would give, the anti-aliasing coverage) is computed once per
+    line into fenced [O, n] buffers (:func:`_lines`); a pixel then only combines its
+    column's and its row's values: about half the operations of doing it all per pixel.
+
     Returns (rgbc, depth, owner [H, W]: the box index each pixel centre shows, −1: none)."""
     n = tables.resolution
-    bits = jax.lax.bitcast_convert_type(sc, jnp.uint32)
-    iu = jnp.asarray(tables.inv_u)[None, :]
-    ifw = jnp.asarray(tables.inv_fwd)[pitch][:, None]
-    iup = jnp.asarray(tables.inv_up)[pitch][:, None]
-    u_pos = jnp.asarray(tables.u > 0)[None, :]
-    up_pos = jnp.asarray(tables.up > 0)[pitch][:, None]
-    fw_pos = jnp.asarray(tables.fwd > 0)[pitch][:, None]
-    col = jnp.arange(n, dtype=jnp.float32)[None, :]
-    row = jnp.arange(n, dtype=jnp.float32)[:, None]
+    ln = _lines(tables, pitch, sc)
     owner = jnp.full((n, n), -1, jnp.int32)
     # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
     aa_w = jnp.zeros((n, n), jnp.float32)
     aa_px = rgbc
     for o in range(sc.shape[1]):
-        s = sc[:, o]
-        cn, cf = _interval(s[LAT_LO] * iu, s[LAT_HI] * iu)
-        fn, ff = _interval(s[F_LO] * ifw, s[F_HI] * ifw)
-        vn, vf = _interval(s[Y_LO] * iup, s[Y_HI] * iup)
-        rn, rf = jnp.maximum(fn, vn), jnp.minimum(ff, vf)
+        c = lambda k: _f32(ln[k][o])[None, :]  # noqa: E731  (a column line, broadcast down the rows)
+        r = lambda k: _f32(ln[k][o])[:, None]  # noqa: E731
+        cn, rn = c(_CN), r(_RN)
         near = jnp.maximum(cn, rn)
-        hit = (near <= jnp.minimum(cf, rf)) & (near > 0) & (near < depth)
-        # face shading: the lateral face when the column slab is entered last, else top/bottom or front
-        row_px = jnp.where(vn >= fn, jnp.where(up_pos, bits[VERT_POS, o], bits[VERT_NEG, o]),
-                           jnp.where(fw_pos, bits[FWD_POS, o], bits[FWD_NEG, o]))
-        px = jnp.where(cn > rn, jnp.where(u_pos, bits[COL_POS, o], bits[COL_NEG, o]), row_px)
+        hit = (near <= jnp.minimum(c(_CF), r(_RF))) & (near > 0) & (near < depth)
+        # face shading: the lateral face when the column slab is entered last, else the row's face
+        px = jnp.where(cn > rn, ln[_CPX][o][None, :], ln[_RPX][o][:, None])
         if antialias:
-            cov_c = jnp.clip(jnp.minimum(s[U1], col + 1) - jnp.maximum(s[U0], col), 0.0, 1.0)
-            cov_r = jnp.clip(jnp.minimum(s[V1], row + 1) - jnp.maximum(s[V0], row), 0.0, 1.0) * s[SMALL]
-            w = jnp.where(s[Z_MIN] < depth, cov_r * cov_c, 0.0)
+            w = jnp.where(sc[Z_MIN, o] < depth, r(_RCOV) * c(_CCOV), 0.0)
             better = w > aa_w
             aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
             aa_px = jnp.where(better, px, aa_px)
@@ -145,6 +136,46 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
     if antialias:
         rgbc = _blend(rgbc, aa_px, aa_w)
     return rgbc, depth, owner
+
+
+# rows of _lines' buffer: column lines (slab interval, lateral-face colour, coverage), row lines
+(_CN, _CF, _CPX, _CCOV, _RN, _RF, _RPX, _RCOV) = range(8)
+
+
+def _lines(tables: RayTables, pitch, sc):
+    """8 fenced uint32 [O, n] (float32 bits but for the colours): per box and image column, the column slab's near/far ray
+    parameter, the lateral face's colour (uint32 bits) and the horizontal anti-aliasing coverage;
+    per row, the forward∩vertical slab's near/far, the colour of the face it enters by, and the
+    vertical coverage (zero unless the box is SMALL)."""
+    return fenced(functools.partial(_lines_body, tables))(pitch, sc)
+
+
+def _lines_body(tables, pitch, sc):
+    n = tables.resolution
+    bits = jax.lax.bitcast_convert_type(sc, jnp.uint32)
+    s = lambda k: sc[k][:, None]  # noqa: E731  [O, 1]
+    b = lambda k: bits[k][:, None]  # noqa: E731
+    iu = jnp.asarray(tables.inv_u)[None, :]
+    ifw = jnp.asarray(tables.inv_fwd)[pitch][None, :]
+    iup = jnp.asarray(tables.inv_up)[pitch][None, :]
+    u_pos = jnp.asarray(tables.u > 0)[None, :]
+    up_pos = jnp.asarray(tables.up > 0)[pitch][None, :]
+    fw_pos = jnp.asarray(tables.fwd > 0)[pitch][None, :]
+    idx = jnp.arange(n, dtype=jnp.float32)[None, :]
+    cn, cf = _interval(s(LAT_LO) * iu, s(LAT_HI) * iu)
+    fn, ff = _interval(s(F_LO) * ifw, s(F_HI) * ifw)
+    vn, vf = _interval(s(Y_LO) * iup, s(Y_HI) * iup)
+    c_px = jnp.where(u_pos, b(COL_POS), b(COL_NEG))
+    r_px = jnp.where(vn >= fn, jnp.where(up_pos, b(VERT_POS), b(VERT_NEG)), jnp.where(fw_pos, b(FWD_POS), b(FWD_NEG)))
+    c_cov = jnp.clip(jnp.minimum(s(U1), idx + 1) - jnp.maximum(s(U0), idx), 0.0, 1.0)
+    r_cov = jnp.clip(jnp.minimum(s(V1), idx + 1) - jnp.maximum(s(V0), idx), 0.0, 1.0) * s(SMALL)
+    f = lambda x: jax.lax.bitcast_convert_type(jnp.asarray(x, jnp.float32), jnp.uint32)  # noqa: E731
+    rows = [f(cn), f(cf), c_px, f(c_cov), f(jnp.maximum(fn, vn)), f(jnp.minimum(ff, vf)), r_px, f(r_cov)]
+    return tuple(jnp.broadcast_to(x, cn.shape) for x in rows)
+
+
+def _f32(x):
+    return jax.lax.bitcast_convert_type(x, jnp.float32)
 
 
 def _interval(t1, t2):

@@ -37,6 +37,28 @@ def _materialize_batched(axis_size, in_batched, x):
     return materialize(x), in_batched[0]
 
 
+def fenced(fn):
+    """``fn`` (arrays or pytrees of them in and out) run as its own computation: the body of a
+    ``lax.cond`` with a run-time predicate, so XLA neither fuses it into its consumers nor copies
+    its results into a separate buffer (what :func:`materialize` costs).  Under ``vmap`` the whole
+    batch goes through one cond, unbatched arguments (a frame cache) staying unbatched."""
+
+    @jax.custom_batching.custom_vmap
+    def call(*args):
+        x = jax.tree.leaves(args)[0].reshape(-1)[0].astype(jnp.int32)
+        keep = (x | 1) != 0  # always true, but only known at run time
+        zeros = lambda *a: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *a))  # noqa: E731
+        return jax.lax.cond(keep, fn, zeros, *args)
+
+    @call.def_vmap
+    def _batched(axis_size, in_batched, *args):
+        axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+        out = fenced(jax.vmap(fn, in_axes=axes))(*args)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return call
+
+
 def pack_frame(rgbc, depth, target):
     """uint32 [H, W] from packed rgb888+class, depth (m) and a bool target mask."""
     r5 = (rgbc >> 3) & 31
