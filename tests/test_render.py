@@ -385,3 +385,22 @@ def test_object_two_metres_away_changes_the_image(scenes):
         assert (rgb != (np.asarray(rgbc0) & 0xFFFFFF)).any(), f"{name} 2 m ahead leaves the image unchanged"
         if name == "DishSponge":
             assert not bool(np.asarray(hit)[c]), "the sponge was meant to fall between pixel centres"
+
+
+def test_fenced_is_the_function_and_a_boundary():
+    """packed.fenced(f) computes f (plain, under jit, under vmap with an unbatched argument) and
+    compiles to a conditional: the boundary XLA keeps."""
+    from gtajax.render.packed import fenced
+
+    def f(x, table):
+        return x * 2 + table[x % 3], jnp.sum(x)
+
+    x = jnp.arange(12, dtype=jnp.int32).reshape(4, 3)
+    table = jnp.asarray([5, 7, 11], jnp.int32)
+    want = jax.vmap(f, in_axes=(0, None))(x, table)
+    got = jax.jit(jax.vmap(fenced(f), in_axes=(0, None)))(x, table)
+    for w, g in zip(want, got):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    np.testing.assert_array_equal(np.asarray(fenced(f)(x[1], table)[0]), np.asarray(f(x[1], table)[0]))
+    hlo = jax.jit(jax.vmap(fenced(f), in_axes=(0, None))).lower(x, table).as_text()
+    assert "case" in hlo or "conditional" in hlo

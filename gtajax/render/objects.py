@@ -15,10 +15,12 @@ target a pixel wide still changes the image even where no pixel centre hits it, 
 teacher's mask can show it (a per-pixel splat after the loop, via dynamic slices, was tried: the
 batched scatter made the frame 2.5× slower).
 
-Two stages: :func:`object_scalars` reduces each box to a few numbers (its camera-aligned extent,
+Three stages: :func:`object_scalars` reduces each box to a few numbers (its camera-aligned extent,
 projected rectangle, face colours, whether it can be in view), fenced into one small buffer;
-:func:`compose_scalars` is the per-pixel pass.  Without the fence XLA fuses the scalar maths
-(corner projections, shading) into the per-pixel loop and redoes it for every pixel.
+``_lines`` turns them into per-column and per-row values (slab intervals, face colours, coverage),
+fenced too; :func:`compose_scalars` is the per-pixel pass that only combines a column's and a row's
+values.  Without the fences XLA fuses the scalar and line maths (corner projections, shading,
+products with the inverse ray components) into the per-pixel loop and redoes it for every pixel.
 """
 
 from __future__ import annotations
@@ -143,10 +145,10 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
 
 
 def _lines(tables: RayTables, pitch, sc):
-    """8 fenced uint32 [O, n] (float32 bits but for the colours): per box and image column, the column slab's near/far ray
-    parameter, the lateral face's colour (uint32 bits) and the horizontal anti-aliasing coverage;
-    per row, the forward∩vertical slab's near/far, the colour of the face it enters by, and the
-    vertical coverage (zero unless the box is SMALL)."""
+    """8 uint32 [O, n] (float32 bits but for the colours), one fenced computation: per box and
+    image column, the column slab's near/far ray parameter, the lateral face's colour and the
+    horizontal anti-aliasing coverage; per row, the forward∩vertical slab's near/far, the colour of
+    the face it enters by, and the vertical coverage (zero unless the box is SMALL)."""
     return fenced(functools.partial(_lines_body, tables))(pitch, sc)
 
 
