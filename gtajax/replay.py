@@ -325,7 +325,7 @@ def _jitted():
     from gtajax.world.placement import object_boxes, object_colours
 
     def phi_update(phi, kind, visible, slots, cam, target_slot, alpha, beta):
-        psi = unc.decay(jnp.linalg.norm(slots - cam, axis=-1), alpha, beta)
+        psi = unc.decay(unc.distance(slots, cam), alpha, beta)
         return unc.update(phi, kind, visible, psi, target_slot, visible[target_slot], jnp.ones(phi.shape, bool))
 
     def sentence_index(asked_ok, in_view, target, colour, close, mask):

@@ -25,6 +25,14 @@ import jax.numpy as jnp
 NAV, ASK, NONE = 0, 1, 2  # action kinds for the update (Stop and teacher-less Asks are NONE)
 
 
+def distance(a, b):
+    """Euclidean distance over the last axis (of length 3): ψ's camera-to-slot distance, and the
+    success test's camera-to-target one.  Written out because ``jnp.linalg.norm`` over
+    [envs, slots, 3] compiles to a single-threaded reduction on CPU (10 % of an env step here)."""
+    d = a - b
+    return jnp.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+
 def decay(dist, alpha: float = 1.0, beta: float = 2.0):
     """ψ (paper §III-D): 1 for dist ≤ α, linear down to 0 at β, 0 beyond."""
     return jnp.clip(1.0 - (dist - alpha) / (beta - alpha), 0.0, 1.0)

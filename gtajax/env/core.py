@@ -125,13 +125,6 @@ class EnvState(NamedTuple):
     stats: EpisodeStats
 
 
-def _distance(a, b):
-    """Euclidean distance over the last axis (of length 3), written out: ``jnp.linalg.norm`` over
-    [envs, slots, 3] compiles to a single-threaded reduction, 10 % of an env step here."""
-    d = a - b
-    return jnp.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
-
-
 def _zeros_stats() -> EpisodeStats:
     z = jnp.float32(0.0)
     i = jnp.int32(0)
@@ -242,7 +235,7 @@ class ObjectNavEnv:
         elif cfg.feedback == "language":
             cam = params.bank.cams[state.cell]
             centre = object_centres(params.bank.slots[state.kitchen], state.placement)[state.target]
-            close = _distance(centre, cam) <= SUCCESS_DISTANCE
+            close = unc.distance(centre, cam) <= SUCCESS_DISTANCE
             idx = language.feedback_sentence_index(
                 asked_ok, True, in_view, state.target, state.placement.colour[state.target], close,
                 language.position_cell(target_mask),
@@ -283,7 +276,7 @@ class ObjectNavEnv:
 
         # --- success: Stop while the target is visible within 1.0 m (camera to target centre)
         centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
-        near = _distance(centre, b.cams[state.cell]) <= SUCCESS_DISTANCE
+        near = unc.distance(centre, b.cams[state.cell]) <= SUCCESS_DISTANCE
         stop = a == STOP
         success = stop & state.target_visible & near
         asked = a == ASK
@@ -295,7 +288,7 @@ class ObjectNavEnv:
         vis = b.visible[pose]
         slot_pos = b.slots[state.kitchen]
         mask = b.slot_mask[state.kitchen]
-        psi = unc.decay(_distance(slot_pos, b.cams[new_cell]), cfg.alpha, cfg.beta)
+        psi = unc.decay(unc.distance(slot_pos, b.cams[new_cell]), cfg.alpha, cfg.beta)
         nav = (a >= MOVE_AHEAD) & (a < STOP)
         kind = jnp.where(nav, unc.NAV, jnp.where(asked_ok, unc.ASK, unc.NONE))
         lam_before = unc.uncertainty(state.phi, mask)

@@ -120,8 +120,8 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
     aa_w = jnp.zeros((n, n), jnp.float32)
     aa_px = rgbc
     for o in range(sc.shape[1]):
-        c = lambda k: _f32(ln[k][o])[None, :]  # noqa: E731  (a column line, broadcast down the rows)
-        r = lambda k: _f32(ln[k][o])[:, None]  # noqa: E731
+        c = lambda k: ln[k][o][None, :]  # noqa: E731  (a column line, broadcast down the rows)
+        r = lambda k: ln[k][o][:, None]  # noqa: E731
         cn, rn = c(_CN), r(_RN)
         near = jnp.maximum(cn, rn)
         hit = (near <= jnp.minimum(c(_CF), r(_RF))) & (near > 0) & (near < depth)
@@ -145,7 +145,7 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
 
 
 def _lines(tables: RayTables, pitch, sc):
-    """8 uint32 [O, n] (float32 bits but for the colours), one fenced computation: per box and
+    """8 [O, n] arrays (float32, the two colour lines uint32), one fenced computation: per box and
     image column, the column slab's near/far ray parameter, the lateral face's colour and the
     horizontal anti-aliasing coverage; per row, the forward∩vertical slab's near/far, the colour of
     the face it enters by, and the vertical coverage (zero unless the box is SMALL)."""
@@ -171,13 +171,8 @@ def _lines_body(tables, pitch, sc):
     r_px = jnp.where(vn >= fn, jnp.where(up_pos, b(VERT_POS), b(VERT_NEG)), jnp.where(fw_pos, b(FWD_POS), b(FWD_NEG)))
     c_cov = jnp.clip(jnp.minimum(s(U1), idx + 1) - jnp.maximum(s(U0), idx), 0.0, 1.0)
     r_cov = jnp.clip(jnp.minimum(s(V1), idx + 1) - jnp.maximum(s(V0), idx), 0.0, 1.0) * s(SMALL)
-    f = lambda x: jax.lax.bitcast_convert_type(jnp.asarray(x, jnp.float32), jnp.uint32)  # noqa: E731
-    rows = [f(cn), f(cf), c_px, f(c_cov), f(jnp.maximum(fn, vn)), f(jnp.minimum(ff, vf)), r_px, f(r_cov)]
+    rows = [cn, cf, c_px, c_cov, jnp.maximum(fn, vn), jnp.minimum(ff, vf), r_px, r_cov]
     return tuple(jnp.broadcast_to(x, cn.shape) for x in rows)
-
-
-def _f32(x):
-    return jax.lax.bitcast_convert_type(x, jnp.float32)
 
 
 def _interval(t1, t2):

@@ -26,19 +26,6 @@ DEPTH_SCALE = 1000.0  # packed depth units per metre
 DEPTH_MAX_UNITS = 32767
 
 
-@jax.custom_batching.custom_vmap
-def materialize(x):
-    """Identity that forces ``x`` (an integer array) into its own buffer."""
-    flat = x.reshape(-1)
-    keep = (flat[0] | 1) != 0  # always true, but only known at run time
-    return jax.lax.cond(keep, lambda v: v, lambda v: v + 1, x)
-
-
-@materialize.def_vmap
-def _materialize_batched(axis_size, in_batched, x):
-    return materialize(x), in_batched[0]
-
-
 def fenced(fn):
     """``fn`` (arrays or pytrees of them in and out) run as its own computation: the body of a
     ``lax.cond`` with a run-time predicate, so XLA neither fuses it into its consumers nor copies
@@ -59,6 +46,16 @@ def fenced(fn):
         return out, jax.tree.map(lambda _: True, out)
 
     return call
+
+
+def materialize(x):
+    """Identity that forces an already computed ``x`` into its own buffer (a copy): :func:`fenced`
+    of the identity."""
+    return fenced(_identity)(x)
+
+
+def _identity(x):
+    return x
 
 
 def pack_frame(rgbc, depth, target):
