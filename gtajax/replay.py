@@ -166,7 +166,7 @@ class ScriptedPolicy:
         target = int(state.target)
         slot = int(state.placement.slot[target])
         centre = placed_objects(self.scene, state.placement)[2][target]
-        near = np.linalg.norm(self.scene.cams - centre[None], axis=-1) <= SUCCESS_DISTANCE
+        near = _near(self.scene.cams, centre, SUCCESS_DISTANCE)  # the env's success distance test
         vis = self.scene.visible[:, slot].reshape(len(self.scene.cams), 4, 4)
         self.goals = {(int(c), int(y), int(p)) for c, y, p in zip(*np.nonzero(vis & near[:, None, None]))}
         self.bad = set()
@@ -322,21 +322,27 @@ def _jitted():
 
     from gtajax import uncertainty as unc
     from gtajax.env import language
+    from gtajax.render.visibility import SUCCESS_DISTANCE
     from gtajax.world.placement import object_boxes, object_colours
 
     def phi_update(phi, kind, visible, slots, cam, target_slot, alpha, beta):
         psi = unc.decay(unc.distance(slots, cam), alpha, beta)
         return unc.update(phi, kind, visible, psi, target_slot, visible[target_slot], jnp.ones(phi.shape, bool))
 
-    def sentence_index(asked_ok, in_view, target, colour, close, mask):
+    def sentence_index(asked_ok, in_view, target, colour, centre, cam, mask):
+        close = unc.distance(centre, cam) <= SUCCESS_DISTANCE  # as gtajax.env.core computes it
         return language.feedback_sentence_index(asked_ok, True, in_view, target, colour, close,
                                                 language.position_cell(mask))
+
+    def near(cams, centre, radius):
+        return unc.distance(cams, centre[None]) <= radius
 
     def objects_of(slots, placement):
         lo, hi = object_boxes(slots, placement)
         return lo, hi, (lo + hi) / 2, object_colours(placement)
 
-    return (jax.jit(phi_update, static_argnames=("alpha", "beta")), jax.jit(sentence_index), jax.jit(objects_of))
+    return (jax.jit(phi_update, static_argnames=("alpha", "beta")), jax.jit(sentence_index), jax.jit(objects_of),
+            jax.jit(near))
 
 
 def placed_objects(scene, placement):
@@ -350,6 +356,11 @@ def _phi_update(*args):
 
 def _sentence_index(*args):
     return int(_jitted()[1](*args))
+
+
+def _near(cams, centre, radius):
+    """Which cameras lie within ``radius`` of ``centre``: uncertainty.distance, the env's own test."""
+    return np.asarray(_jitted()[3](np.asarray(cams, np.float32), np.asarray(centre, np.float32), np.float32(radius)))
 
 
 _NOOP = -1  # an action outside [0, num_actions): a no-op step inside jit (gtajax.env.core)
@@ -413,7 +424,6 @@ def _final_frame(env, params, scene, prev: StepRecord, state, info):
     from gtajax.env import feedback as fb
     from gtajax.env import language
     from gtajax.render import camera
-    from gtajax.render.visibility import SUCCESS_DISTANCE
 
     cfg = env.config
     cell, yaw, pitch = int(info["cell"]), int(info["yaw"]), int(info["pitch"])
@@ -427,9 +437,9 @@ def _final_frame(env, params, scene, prev: StepRecord, state, info):
         feedback = float(mask.any()) if asked_ok else -1.0
     elif cfg.feedback == "language":
         centre = placed_objects(scene, state.placement)[2][target]
-        close = np.linalg.norm(centre - scene.cams[cell]) <= SUCCESS_DISTANCE
         idx = _sentence_index(np.bool_(asked_ok), np.bool_(mask.any()), np.int32(target),
-                              np.int32(state.placement.colour[target]), np.bool_(close), mask)
+                              np.int32(state.placement.colour[target]), np.asarray(centre, np.float32),
+                              np.asarray(scene.cams[cell], np.float32), mask)
         feedback = language.load_language_table().sentences[int(idx)]
     # Φ: the env's update (DESIGN.md §4) from the pose the action landed on, the env's action kind
     kind = int(info["action_kind"])

@@ -28,6 +28,7 @@ from gtajax.render.camera import POSES_PER_CELL, check_resolution
 from gtajax.render.raycast import distance_table
 from gtajax.render.static import StaticTables, pose_rays, render_static_poses, static_tables
 from gtajax.render.visibility import SLOT_LIFT, SUCCESS_DISTANCE, slot_visibility
+from gtajax.uncertainty import distance
 from gtajax.world import navigation, objects
 from gtajax.world.kitchen import Kitchen, load_kitchen
 from gtajax.world.materials import CLASS_ID
@@ -121,7 +122,8 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
     seen = vis.any(axis=1)  # [N, S]
     lift = np.asarray(objects.SIZES[:, 1] / 2, np.float32)  # object centre above the surface
     centres = cand[None, :, :] + np.stack([np.zeros(7), lift, np.zeros(7)], 1)[:, None, :].astype(np.float32)
-    dist = np.linalg.norm(centres[:, None, :, :] - cams[None, :, None, :], axis=-1)  # [7, N, S]
+    # [7, N, S], by the env's own distance (uncertainty.distance), so P_s and the env's success agree
+    dist = np.asarray(distance(jnp.asarray(centres[:, None, :, :]), jnp.asarray(cams[None, :, None, :])))
     by_cat = seen[None] & (dist <= SUCCESS_DISTANCE)
     # P_s: slots where every category can succeed (all seven are placed every episode)
     keep = by_cat.any(axis=1).all(axis=0)
