@@ -92,7 +92,10 @@ def _matching(path, want) -> dict | None:
         return None
     with open(path) as f:
         rep = json.load(f)
-    return rep if all(rep.get("eval", {}).get(k) == v for k, v in want.items()) else None
+    if not all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
+        return None
+    # made by the pooled evaluator (each result says its pool), whose episodes the tables use
+    return rep if all("pool" in r for r in rep.get("results", [])) else None
 
 
 def _archive(a, method, seed, noise, rep) -> dict:

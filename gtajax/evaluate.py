@@ -2,9 +2,10 @@
 
 Loads a trained run (``config.yaml`` + ``checkpoint.npz``) and evaluates it on the four splits —
 both seen, unseen scenes, unseen objects, both unseen — with the teacher present and/or absent,
-``episodes`` episodes per kitchen and target object (the paper: 100).  Every episode of a split
-runs at once, fully vmapped and jitted: one environment per episode, each with its own kitchen and
-target, stepped until its first episode ends.  Writes ``eval.json`` (every number, the config, the
+``episodes`` episodes per kitchen and target object (the paper: 100), fully vmapped and jitted: a
+pool of ``envs`` environments works through a split's episodes, each finished episode's slot taking
+the next one, every episode with its own kitchen, target and PRNG key (so the numbers do not depend
+on the pool's size).  Writes ``eval.json`` (every number, the config, the
 seed, the commit, γ) and prints the tables.
 
 Keys:
@@ -22,6 +23,9 @@ greedy     ``true``: take the most likely action instead of sampling
 random     ``true``: replace the run's policy by the uniform random one over its actions (the
            "random policy" reference of the learning target; the run gives the action set)
 seed       evaluation seed (default 0)
+envs       environments stepped at once (default 256): a pool that works through a split's
+           episodes, each finished one replaced by the next; the results do not depend on it
+chunk      steps per compiled call between progress updates (default 50)
 out        where to write eval.json (default ``<run>/eval.json``)
 quiet      no progress bar
 ========== ==================================================================================
@@ -38,7 +42,7 @@ import time
 from gtajax.cli import UserError, git_commit, run_cli
 
 DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
-            "gamma": 2.0, "greedy": False, "random": False, "seed": 0, "out": "", "quiet": False, "chunk": 50}
+            "gamma": 2.0, "greedy": False, "random": False, "seed": 0, "out": "", "quiet": False, "chunk": 50, "envs": 256}
 ALL_SPLITS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
 
 
@@ -125,105 +129,175 @@ def load_run_policy(run_dir) -> LoadedPolicy:
     return LoadedPolicy(str(run_dir))
 
 
-@functools.lru_cache(maxsize=16)
-def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int):
-    """Env, per-env parameters and the compiled start/advance functions of one evaluation shape
-    (cached: repeated evaluations of the same split reuse the compiled code)."""
+@functools.lru_cache(maxsize=2)
+def _bank(refs: tuple, resolution: int):
+    """A split's kitchens as a bank, built once per evaluation: both seen and unseen objects share
+    the training kitchens, unseen scenes and both unseen the test ones (each build renders every
+    pose of every kitchen, tens of seconds)."""
+    from gtajax.env.bank import build_bank
+
+    return build_bank(list(refs), resolution)
+
+
+@functools.lru_cache(maxsize=8)
+def _evaluator(env_cfg, pcfg, cap: int, greedy: bool, chunk: int, pool: int):
+    """The env and the compiled ``start``/``advance`` for one bank of kitchens (``env_cfg.kitchens``)
+    and up to ``cap`` episodes (cached: the splits over the same kitchens, with the teacher present
+    or absent, share one compile; the episode count and η are arguments).
+
+    A pool of ``pool`` environments works through a split's episodes: when one ends, the next
+    episode takes its slot (its first state and frame were made up front by a batched reset).
+    Every episode draws its randomness from its own key (the evaluation key folded with the
+    episode's index, then with its step), so its trajectory does not depend on the pool size or on
+    which episodes shared the pool with it.  A pool of every episode at once would step the
+    long-finished envs of a split until its longest episode ends — 1-50 % of the steps useful on
+    the seed-0 runs, whose mean episode is 4-250 steps against a longest one of 500."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from gtajax.env.core import EnvParams, ObjectNavEnv
     from gtajax.learn import trainer as T
-    from gtajax.learn.policy import apply_policy
+    from gtajax.learn.policy import apply_policy, initial_hidden
 
-    env = ObjectNavEnv(env_cfg)
-    ep = env.default_params()
-    nk, nc = int(ep.kitchens.shape[0]), int(ep.categories.shape[0])
-    # one env per episode: kitchen-major, then object, then repetition
-    kid = np.repeat(np.arange(nk), nc * episodes).astype(np.int32)
-    cid = np.tile(np.repeat(np.asarray(ep.categories), episodes), nk).astype(np.int32)
-    b = len(kid)
-    per_env = ep._replace(kitchens=jnp.asarray(kid)[:, None], categories=jnp.asarray(cid)[:, None])
+    env = ObjectNavEnv(env_cfg, bank=_bank(env_cfg.kitchens, env_cfg.resolution))
+    p = max(1, min(int(pool), cap))
     axes = EnvParams(bank=None, kitchens=0, categories=0, teacher=None, embeddings=None)
     reset = jax.vmap(env.reset, in_axes=(0, axes))
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, axes))
+    # no auto-reset: a finished slot is handed the next episode's prepared first state instead
+    step = jax.vmap(functools.partial(env.step, autoreset=False), in_axes=(0, 0, 0, None))
     feedback_mode = env_cfg.feedback
 
-    @jax.jit
-    def start(key, per_env):
-        obs, st = reset(jax.random.split(key, b), per_env)
-        rec = jax.eval_shape(lambda: step(jax.random.split(key, b), st, jnp.zeros((b,), jnp.int32), per_env)[4])
-        rec = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), rec["episode"])
-        return st, T.compact_obs(obs, feedback_mode), rec
+    def pick(take, new, old):  # per slot: the new value where ``take``, else the old one
+        return jax.tree.map(lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b), new, old)
 
     @jax.jit
-    def advance(carry, key, params, per_env):
-        def body(c, k):
-            st, cobs, h, rst, done_once, rec = c
-            k_act, k_env = jax.random.split(k)
-            pobs = T.policy_obs(cobs, per_env.embeddings, pcfg)
+    def start(key, per_episode, n):
+        """Every episode's first state and frame (``cap`` rows, the first ``n`` real) and the pool."""
+        ekeys = jax.vmap(lambda e: jax.random.split(jax.random.fold_in(key, e)))(jnp.arange(cap))
+        obs, st0 = reset(ekeys[:, 0], per_episode)
+        cobs0 = T.compact_obs(obs, feedback_mode)
+        ep = per_episode._replace(kitchens=per_episode.kitchens[0], categories=per_episode.categories[0])
+        rec = jax.eval_shape(lambda: step(ekeys[:p, 1], jax.tree.map(lambda x: x[:p], st0),
+                                          jnp.zeros((p,), jnp.int32), ep)[4])
+        rec = jax.tree.map(lambda x: jnp.zeros((cap,) + x.shape[1:], x.dtype), rec["episode"])
+        first = jax.tree.map(lambda x: x[:p], (st0, cobs0))
+        cur = jnp.where(jnp.arange(p) < n, jnp.arange(p), cap).astype(jnp.int32)
+        slots = (*first, initial_hidden(pcfg, p), jnp.ones((p,), jnp.float32), cur,
+                 jnp.minimum(jnp.int32(p), n), jnp.int32(0), rec)
+        return (st0, cobs0, ekeys[:, 1]), slots
+
+    @jax.jit
+    def advance(slots, params, prepared, ep, n):  # ep (the bank) an argument, never a baked constant
+        st0, cobs0, run_keys = prepared
+
+        def body(c, _):
+            st, cobs, h, rst, cur, nxt, fin, rec = c
+            live = cur < n
+            keys = jax.vmap(jax.random.fold_in)(run_keys[jnp.minimum(cur, cap - 1)], st.t)
+            keys = jax.vmap(jax.random.split)(keys)
+            pobs = T.policy_obs(cobs, ep.embeddings, pcfg)
             logits, _, h = apply_policy(params, pcfg, pobs, h, rst)
-            a = jnp.argmax(logits, -1) if greedy else jax.random.categorical(k_act, logits)
-            obs, st, _, done, info = step(jax.random.split(k_env, b), st, a.astype(jnp.int32), per_env)
-            first = done & ~done_once
-            rec = jax.tree.map(lambda r, e: jnp.where(first, e, r), rec, info["episode"])
-            return (st, T.compact_obs(obs, feedback_mode), h, done.astype(jnp.float32), done_once | done, rec), None
+            a = jnp.argmax(logits, -1) if greedy else jax.vmap(jax.random.categorical)(keys[:, 0], logits)
+            obs, st, _, done, info = step(keys[:, 1], st, a.astype(jnp.int32), ep)
+            done = done & live
+            rec = jax.tree.map(lambda r, e: r.at[jnp.where(done, cur, cap)].set(e, mode="drop"), rec, info["episode"])
+            new = nxt + jnp.cumsum(done.astype(jnp.int32)) - 1  # the next episodes, in slot order
+            take = done & (new < n)
+            first = jax.tree.map(lambda x: x[jnp.minimum(new, cap - 1)], (st0, cobs0))
+            st, cobs = pick(take, first, (st, T.compact_obs(obs, feedback_mode)))
+            cur = jnp.where(done, jnp.where(take, new, cap), cur).astype(jnp.int32)
+            ended = jnp.sum(done.astype(jnp.int32))
+            return (st, cobs, h, take.astype(jnp.float32), cur, nxt + ended, fin + ended, rec), None
 
-        carry, _ = jax.lax.scan(body, carry, jax.random.split(key, chunk))
-        return carry
+        slots, _ = jax.lax.scan(body, slots, None, length=chunk)
+        return slots
 
-    return env, per_env, start, advance, b
+    return env, start, advance, p
 
 
 def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
                    feedback: str | None = None, greedy: bool = False, seed: int = 0, chunk: int = 50,
-                   progress=None) -> dict:
-    """Evaluate on one split: ``episodes`` per (kitchen, object); returns metrics and the records."""
+                   progress=None, pool: int = 256) -> dict:
+    """Evaluate on one split: ``episodes`` per (kitchen, object), ``pool`` envs at a time; returns
+    the metrics and the per-episode records (in episode order: kitchen, object, repetition)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from gtajax import metrics as M
     from gtajax.env.core import EnvConfig
-    from gtajax.learn.policy import initial_hidden
+    from gtajax.env.splits import split_categories, split_kitchens
+    from gtajax.world.objects import NUM_CATEGORIES, category_id
 
     same = split == ecfg.split
-    env_cfg = EnvConfig(split=split, feedback=feedback or ecfg.feedback, teacher=1.0 if teacher_present else 0.0,
-                        resolution=ecfg.resolution, scenes=ecfg.scenes, max_steps=ecfg.max_steps, gamma=float(gamma),
-                        kitchens=ecfg.kitchens if same else (), categories=ecfg.categories if same else ())
-    env, per_env, start, advance, b = _evaluator(env_cfg, pcfg, int(episodes), bool(greedy), int(chunk))
-    key = jax.random.PRNGKey(seed)
-    k0, key = jax.random.split(key)
-    st, cobs, rec0 = start(k0, per_env)
-    carry = (st, cobs, initial_hidden(pcfg, b), jnp.ones((b,), jnp.float32), jnp.zeros((b,), bool), rec0)
-    n_chunks = -(-env_cfg.max_steps // chunk)
-    for i in range(n_chunks):
-        carry = advance(carry, jax.random.fold_in(key, i), params, per_env)
+    refs = tuple(ecfg.kitchens if same and ecfg.kitchens else split_kitchens(split, ecfg.scenes))
+    cats = [category_id(c) for c in ecfg.categories] if same and ecfg.categories else split_categories(split)
+    # one config per bank of kitchens (split and η are not part of it: they arrive as arguments)
+    env_cfg = EnvConfig(feedback=feedback or ecfg.feedback, resolution=ecfg.resolution, scenes=ecfg.scenes,
+                        max_steps=ecfg.max_steps, gamma=float(gamma), kitchens=refs)
+    cap = len(refs) * NUM_CATEGORIES * int(episodes)  # room for any split over these kitchens
+    env, start, advance, p = _evaluator(env_cfg, pcfg, cap, bool(greedy), int(chunk), int(pool))
+    # one entry per episode: kitchen-major, then object, then repetition (padded to cap)
+    kid = np.repeat(np.arange(len(refs)), len(cats) * episodes).astype(np.int32)
+    cid = np.tile(np.repeat(np.asarray(cats, np.int32), episodes), len(refs)).astype(np.int32)
+    n = len(kid)
+    eta = jnp.float32(1.0 if teacher_present else 0.0)
+    ep = env.default_params()._replace(teacher=eta)
+    per_episode = ep._replace(kitchens=jnp.asarray(np.pad(kid, (0, cap - n)))[:, None],
+                              categories=jnp.asarray(np.pad(cid, (0, cap - n)))[:, None])
+    prepared, slots = start(jax.random.PRNGKey(seed), per_episode, jnp.int32(n))
+    # each slot runs at most ceil(n / p) episodes of at most max_steps steps
+    limit = -(-(-(-n // p) * env_cfg.max_steps) // chunk)
+    for _ in range(limit):
+        slots = advance(slots, params, prepared, ep, jnp.int32(n))
+        finished = int(slots[6])
         if progress is not None:
-            progress(i + 1, n_chunks, b)
-        if bool(jnp.all(carry[4])):
+            progress(finished, n)
+        if finished == n:
             break
-    done_once, rec = carry[4], carry[5]
-    if not bool(jnp.all(done_once)):
+    else:
         raise RuntimeError("some evaluation episodes did not end within max_steps")
-    out = M.aggregate(rec, done_once)
+    rec = jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(slots[7]))
+    out = M.aggregate(rec, np.ones(n, bool))
     metrics = {k: float(v) for k, v in out.items() if k != "sums"}
-    records = {k: np.asarray(v).tolist() for k, v in rec.items()}
-    return {"split": split, "teacher_present": teacher_present, "episodes": b, "episodes_per_pair": episodes,
-            "kitchens": [s.name for s in env.scenes], "gamma": float(gamma), "metrics": metrics,
+    records = {k: v.tolist() for k, v in rec.items()}
+    return {"split": split, "teacher_present": teacher_present, "episodes": n, "episodes_per_pair": episodes,
+            "pool": min(p, n), "kitchens": [s.name for s in env.scenes], "gamma": float(gamma), "metrics": metrics,
             "sums": {k: float(v) for k, v in out["sums"].items()}, "records": records}
 
 
-def baseline_gamma(run_dir: str, episodes: int, seed: int, chunk: int, progress=None) -> tuple[float, float]:
-    """γ = 10 % of the Baseline's average decrease in uncertainty over all actions (§IV-A)."""
+def baseline_gamma(run_dir: str, episodes: int, seed: int, chunk: int, progress=None,
+                   pool: int = 256) -> tuple[float, float, str]:
+    """γ = 10 % of the Baseline's average decrease in uncertainty over all actions (§IV-A), and
+    where it came from: the Baseline's own ``eval.json`` when that evaluated the same episodes
+    (both seen, teacher absent, same count and seed, sampled actions), else an evaluation now."""
     cfg, params, pcfg, ecfg, _ = load_run(run_dir)
     if ecfg.feedback != "none":
         raise UserError(f"baseline={run_dir!r} is a {cfg.curriculum!r} run, not a baseline")
+    row = _baseline_row(os.path.join(run_dir, "eval.json"), episodes, seed)
+    if row is not None:
+        avg = row["metrics"]["all_dlambda"]
+        return 0.1 * avg, avg, "its eval.json"
     r = evaluate_split(cfg, params, pcfg, ecfg, "both_seen", False, episodes, 2.0, seed=seed, chunk=chunk,
-                       progress=progress)
+                       progress=progress, pool=pool)
     avg = r["metrics"]["all_dlambda"]
-    return 0.1 * avg, avg
+    return 0.1 * avg, avg, "evaluated now"
+
+
+def _baseline_row(path: str, episodes: int, seed: int) -> dict | None:
+    """The both-seen, teacher-absent result of a Baseline's report at ``path`` if it was made
+    with these episodes and seed by the trained, sampling policy and this evaluator (``pool``)."""
+    try:
+        with open(path) as f:
+            rep = json.load(f)
+    except (OSError, ValueError):
+        return None
+    e = rep.get("eval", {})
+    if (e.get("episodes"), e.get("seed"), e.get("greedy"), e.get("random")) != (episodes, seed, False, False):
+        return None
+    rows = [r for r in rep.get("results", []) if r.get("split") == "both_seen" and not r.get("teacher_present")
+            and "pool" in r and r.get("metrics", {}).get("all_dlambda") is not None]
+    return rows[0] if rows else None
 
 
 def format_tables(results: list[dict]) -> str:
@@ -241,8 +315,9 @@ def format_tables(results: list[dict]) -> str:
 
 
 def run(a: dict) -> dict:
-    if a["episodes"] <= 0:
-        raise UserError(f"episodes must be a positive integer, got {a['episodes']}")
+    for k in ("episodes", "envs", "chunk"):
+        if a[k] <= 0:
+            raise UserError(f"{k} must be a positive integer, got {a[k]}")
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
     if a["random"]:
         if a["greedy"]:
@@ -276,18 +351,22 @@ def run(a: dict) -> dict:
     gamma, gamma_source = float(a["gamma"]), "fixed (gamma=)"
     baseline_avg = None
     if a["baseline"]:
-        gamma, baseline_avg = baseline_gamma(a["baseline"], a["episodes"], a["seed"], a["chunk"], bar("baseline γ"))
-        gamma_source = f"10% of the Baseline's average Δλ over all actions ({a['baseline']}, both_seen, teacher absent)"
+        gamma, baseline_avg, how = baseline_gamma(a["baseline"], a["episodes"], a["seed"], a["chunk"], bar("baseline γ"),
+                                                  a["envs"])
+        gamma_source = (f"10% of the Baseline's average Δλ over all actions ({a['baseline']}, both_seen, teacher "
+                        f"absent; {how})")
     results = []
     t0 = time.time()
     for split in splits:
         for tp in teachers:
             label = f"{split} teacher {'present' if tp else 'absent'}"
             results.append(evaluate_split(cfg, params, pcfg, ecfg, split, tp, a["episodes"], gamma, feedback,
-                                          a["greedy"], a["seed"], a["chunk"], bar(label)))
+                                          a["greedy"], a["seed"], a["chunk"], bar(label), a["envs"]))
     report = {"run": os.path.abspath(a["run"]), "curriculum": cfg.curriculum, "train_seed": cfg.seed,
               "policy": "uniform random" if a["random"] else "trained",
-              "trained_steps": meta.get("env_steps"), "eval": {k: v for k, v in a.items()},
+              "trained_steps": meta.get("env_steps"),
+              # the settings as given, but with the γ actually used (a baseline's, when one was given)
+              "eval": {**a, "gamma": gamma},
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
               "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
               "results": results}
@@ -314,11 +393,11 @@ def _progress(quiet: bool):
 
         bar = {"t": None}
 
-        def update(i, n, b):
+        def update(finished, n):
             if bar["t"] is None:
-                bar["t"] = tqdm(total=n, desc=f"{label} ({b} episodes)", unit="chunk", leave=False)
-            bar["t"].update(1)
-            if i == n:
+                bar["t"] = tqdm(total=n, desc=label, unit="episode", leave=False)
+            bar["t"].update(finished - bar["t"].n)
+            if finished == n:
                 bar["t"].close()
         return update
     return make

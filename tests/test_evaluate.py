@@ -42,11 +42,12 @@ def loaded(runs):
     return load_run(runs["feedback"])
 
 
-def _eval(loaded, teacher, seed=0, episodes=3):
+def _eval(loaded, teacher, seed=0, episodes=3, pool=256):
     from gtajax.evaluate import evaluate_split
 
     cfg, params, pcfg, ecfg, _ = loaded
-    return evaluate_split(cfg, params, pcfg, ecfg, "both_seen", teacher, episodes, gamma=0.5, seed=seed, chunk=20)
+    return evaluate_split(cfg, params, pcfg, ecfg, "both_seen", teacher, episodes, gamma=0.5, seed=seed, chunk=20,
+                          pool=pool)
 
 
 def _independent(records):
@@ -87,6 +88,34 @@ def test_evaluation_is_deterministic(loaded):
     a, b = _eval(loaded, False, seed=3), _eval(loaded, False, seed=3)
     assert a["records"] == b["records"]
     assert not any(a["records"]["teacher"])
+
+
+def test_pool_size_does_not_change_the_episodes(loaded):
+    """15 episodes through a pool of 2 envs (each slot handed the next episode as one ends) are the
+    same episodes, step for step, as all 15 stepped at once: each has its own key."""
+    small, full = _eval(loaded, True, seed=5, pool=2), _eval(loaded, True, seed=5)
+    assert (small["pool"], full["pool"]) == (2, 15)
+    assert small["records"] == full["records"]
+    # every episode recorded once, in episode order (object-major here: one kitchen, 3 each)
+    assert small["records"]["target"] == np.repeat(np.unique(small["records"]["target"]), 3).tolist()
+    lengths = np.asarray(small["records"]["length"])
+    assert (lengths >= 1).all() and len(set(lengths.tolist())) > 1  # episodes of different lengths shared slots
+
+
+def test_gamma_from_the_baseline(runs):
+    """γ = 10 % of the Baseline's average Δλ over all actions (both seen, teacher absent, §IV-A):
+    evaluated when the Baseline has no matching report, read from its eval.json once it has one."""
+    from gtajax import evaluate as E
+
+    gamma, avg, how = E.baseline_gamma(runs["baseline"], 3, 0, 20)
+    assert how == "evaluated now" and gamma == pytest.approx(0.1 * avg) and avg > 0
+    E.run(dict(E.DEFAULTS, run=runs["baseline"], episodes=3, splits="both_seen", teacher="absent", chunk=20,
+               quiet=True))
+    rep = json.loads(open(os.path.join(runs["baseline"], "eval.json")).read())
+    assert rep["results"][0]["metrics"]["all_dlambda"] == avg  # the same episodes
+    assert E.baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
+    # another seed's episodes are not those of the report: evaluated again
+    assert E.baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"
 
 
 def test_table_writer_matches_records(loaded, tmp_path):
@@ -182,7 +211,8 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
 
     a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
     rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 2.0,
-           "results": [{"split": s, "teacher_present": False, "metrics": metrics(0.25, 3.0), "records": {"x": [1]}}
+           "results": [{"split": s, "teacher_present": False, "metrics": metrics(0.25, 3.0), "records": {"x": [1]},
+                        "pool": 256}
                        for s in tables.SPLITS]}
     tables._archive(a, "baseline", 0, False, rep)
     archived = json.loads(open(tables._archived(a, "baseline", 0)).read())
@@ -200,3 +230,7 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
     assert tables._gamma_arg(a, 0) == f"gamma={0.1 * 3.0!r}"
     # a report made with other settings does not stand in
     assert tables._matching(tables._archived(a, "baseline", 0), {"episodes": 7, "noise": False}) is None
+    # nor one made before the pooled evaluator (its results name no pool): other episodes
+    old = dict(rep, results=[{k: v for k, v in r.items() if k != "pool"} for r in rep["results"]])
+    tables._archive(a, "baseline", 1, False, old)
+    assert tables._matching(tables._archived(a, "baseline", 1), {"episodes": a["episodes"], "noise": False}) is None

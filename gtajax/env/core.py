@@ -134,10 +134,16 @@ def _zeros_stats() -> EpisodeStats:
 class ObjectNavEnv:
     """Object-goal navigation with an Ask action; see the module docstring."""
 
-    def __init__(self, config: EnvConfig | None = None, **kwargs):
+    def __init__(self, config: EnvConfig | None = None, bank: tuple | None = None, **kwargs):
+        """``bank``: a ``(Bank, scenes)`` pair from :func:`gtajax.env.bank.build_bank` of the
+        config's kitchens at its resolution, to share one bank between envs that differ only in
+        feedback or η (the evaluation tool); built from the config when omitted."""
         self.config = config if config is not None else EnvConfig(**kwargs)
         self._params = None
         self._scenes = None
+        self._bank = bank
+        if bank is not None and any(s.resolution != self.config.resolution for s in bank[1]):
+            raise ValueError(f"the bank's scenes are not at the config's {self.config.resolution} px")
 
     # ---------------------------------------------------------------- parameters
     @property
@@ -152,8 +158,10 @@ class ObjectNavEnv:
         """Build (once) the bank of the split's kitchens and the split's arrays."""
         if self._params is None:
             cfg = self.config
-            refs = list(cfg.kitchens) or split_kitchens(cfg.split, cfg.scenes)
-            bank, scenes = build_bank(refs, cfg.resolution)
+            if self._bank is not None:
+                bank, scenes = self._bank
+            else:
+                bank, scenes = build_bank(list(cfg.kitchens) or split_kitchens(cfg.split, cfg.scenes), cfg.resolution)
             cats = [objects.category_id(c) for c in cfg.categories] or split_categories(cfg.split)
             table = language.load_language_table()
             self._scenes = scenes
