@@ -130,20 +130,22 @@ def load_run_policy(run_dir) -> LoadedPolicy:
 
 
 @functools.lru_cache(maxsize=2)
-def _bank(refs: tuple, resolution: int):
-    """A split's kitchens as a bank, built once per evaluation: both seen and unseen objects share
-    the training kitchens, unseen scenes and both unseen the test ones (each build renders every
-    pose of every kitchen, tens of seconds)."""
+def _bank(split: str, kitchens: tuple, scenes: str, resolution: int):
+    """A split's kitchens (or the ``kitchens`` given) as a bank, built once per evaluation: both
+    seen and unseen objects share the training kitchens, unseen scenes and both unseen the test
+    ones (each build renders every pose of every kitchen, tens of seconds)."""
     from gtajax.env.bank import build_bank
+    from gtajax.env.splits import split_kitchens
 
-    return build_bank(list(refs), resolution)
+    return build_bank(list(kitchens) or split_kitchens(split, scenes), resolution)
 
 
 @functools.lru_cache(maxsize=8)
-def _evaluator(env_cfg, pcfg, cap: int, greedy: bool, chunk: int, pool: int):
-    """The env and the compiled ``start``/``advance`` for one bank of kitchens (``env_cfg.kitchens``)
-    and up to ``cap`` episodes (cached: the splits over the same kitchens, with the teacher present
-    or absent, share one compile; the episode count and η are arguments).
+def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int):
+    """The env and the compiled ``start``/``advance`` for one bank of kitchens (``env_cfg``'s
+    split's, or its ``kitchens``) and up to ``cap`` = kitchens × 7 categories × ``episodes``
+    episodes (cached: the splits over the same kitchens, with the teacher present or absent, share
+    one compile; the split's episodes and η are arguments).
 
     A pool of ``pool`` environments works through a split's episodes: when one ends, the next
     episode takes its slot (its first state and frame were made up front by a batched reset).
@@ -159,7 +161,10 @@ def _evaluator(env_cfg, pcfg, cap: int, greedy: bool, chunk: int, pool: int):
     from gtajax.learn import trainer as T
     from gtajax.learn.policy import apply_policy, initial_hidden
 
-    env = ObjectNavEnv(env_cfg, bank=_bank(env_cfg.kitchens, env_cfg.resolution))
+    from gtajax.world.objects import NUM_CATEGORIES
+
+    env = ObjectNavEnv(env_cfg, bank=_bank(env_cfg.split, env_cfg.kitchens, env_cfg.scenes, env_cfg.resolution))
+    cap = len(env.scenes) * NUM_CATEGORIES * episodes  # room for any split over these kitchens
     p = max(1, min(int(pool), cap))
     axes = EnvParams(bank=None, kitchens=0, categories=0, teacher=None, embeddings=None)
     reset = jax.vmap(env.reset, in_axes=(0, axes))
@@ -212,7 +217,7 @@ def _evaluator(env_cfg, pcfg, cap: int, greedy: bool, chunk: int, pool: int):
         slots, _ = jax.lax.scan(body, slots, None, length=chunk)
         return slots
 
-    return env, start, advance, p
+    return env, start, advance, p, cap
 
 
 def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
@@ -226,20 +231,23 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
 
     from gtajax import metrics as M
     from gtajax.env.core import EnvConfig
-    from gtajax.env.splits import split_categories, split_kitchens
-    from gtajax.world.objects import NUM_CATEGORIES, category_id
+    from gtajax.env.splits import SPLITS, check_split, split_categories
+    from gtajax.world.objects import category_id
 
+    split = check_split(split)
     same = split == ecfg.split
-    refs = tuple(ecfg.kitchens if same and ecfg.kitchens else split_kitchens(split, ecfg.scenes))
+    kitchens = tuple(ecfg.kitchens) if same else ()
     cats = [category_id(c) for c in ecfg.categories] if same and ecfg.categories else split_categories(split)
-    # one config per bank of kitchens (split and η are not part of it: they arrive as arguments)
-    env_cfg = EnvConfig(feedback=feedback or ecfg.feedback, resolution=ecfg.resolution, scenes=ecfg.scenes,
-                        max_steps=ecfg.max_steps, gamma=float(gamma), kitchens=refs)
-    cap = len(refs) * NUM_CATEGORIES * int(episodes)  # room for any split over these kitchens
-    env, start, advance, p = _evaluator(env_cfg, pcfg, cap, bool(greedy), int(chunk), int(pool))
+    # one config per kitchen set — both_seen's (train) or unseen_scenes' (test), or the run's own
+    # list — so that the two splits over it and η (arguments) share one compile
+    bank_split = "both_seen" if SPLITS[split][0] == "train" else "unseen_scenes"
+    env_cfg = EnvConfig(split=bank_split, feedback=feedback or ecfg.feedback, resolution=ecfg.resolution,
+                        scenes=ecfg.scenes, max_steps=ecfg.max_steps, gamma=float(gamma), kitchens=kitchens)
+    env, start, advance, p, cap = _evaluator(env_cfg, pcfg, int(episodes), bool(greedy), int(chunk), int(pool))
+    nk = len(env.scenes)
     # one entry per episode: kitchen-major, then object, then repetition (padded to cap)
-    kid = np.repeat(np.arange(len(refs)), len(cats) * episodes).astype(np.int32)
-    cid = np.tile(np.repeat(np.asarray(cats, np.int32), episodes), len(refs)).astype(np.int32)
+    kid = np.repeat(np.arange(nk), len(cats) * episodes).astype(np.int32)
+    cid = np.tile(np.repeat(np.asarray(cats, np.int32), episodes), nk).astype(np.int32)
     n = len(kid)
     eta = jnp.float32(1.0 if teacher_present else 0.0)
     ep = env.default_params()._replace(teacher=eta)

@@ -236,3 +236,21 @@ def test_episode_in_each_kitchen(envs):
             cells = np.asarray(state.cell)
             assert (np.asarray(p.bank.cell_kitchen)[cells] == i).all(), names[i]
             assert math.isclose(float(np.asarray(state.t)[0]), 5.0)
+
+
+@needs_thor
+def test_evaluation_on_thor_kitchens():
+    """The evaluation tool on imported kitchens (whose references are specs, not names): the test
+    kitchens' split, one episode per kitchen and held-out object, every episode recorded once."""
+    from gtajax.evaluate import evaluate_split
+    from gtajax.learn import trainer as T
+    from gtajax.learn.policy import init_policy
+
+    cfg = T.TrainConfig(curriculum="feedback", scenes=f"thor:{THOR}", resolution=16, max_episode_steps=12)
+    ecfg = T.env_config(cfg)
+    pcfg = T.policy_config(cfg, ecfg)
+    params = init_policy(jax.random.PRNGKey(0), pcfg)
+    r = evaluate_split(cfg, params, pcfg, ecfg, "both_unseen", True, 1, gamma=0.5, chunk=6, pool=4)
+    assert r["kitchens"] == TEST and r["episodes"] == len(TEST) * 2 and r["pool"] == 4
+    assert r["records"]["kitchen"] == np.repeat(np.arange(len(TEST)), 2).tolist()
+    assert all(1 <= n <= 12 for n in r["records"]["length"])
