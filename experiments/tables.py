@@ -15,8 +15,9 @@ Keys: ``table`` (1, 2, 3, 4 or all), ``seeds`` (default 3), ``total_steps`` (def
 exists, train nothing).
 
 Run folders are not committed; every evaluation report a table uses is archived (without its
-per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json``, and an archived report
-stands in for a run that is not there — so a fresh clone rewrites the tables from the committed
+per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json`` and its run's
+``metrics.jsonl`` and ``config.yaml`` as ``results/metrics/<method>-s<seed>.{jsonl,config.yaml}``;
+an archived report stands in for a run that is not there — so a fresh clone rewrites the tables from the committed
 reports, and trains only what is missing.  A Baseline's archived report also gives γ for the other
 methods of its seed (10 % of its average Δλ over all actions, both seen, teacher absent).
 """
@@ -177,8 +178,23 @@ def _report(a, method, seed, noise=False) -> dict:
     archived = _archived_report(a, method, seed, noise)
     if archived is not None and not _finished(_run_dir(a, method, seed)):
         return archived
-    ensure_run(a, method, seed)
+    _archive_training(a, method, seed, ensure_run(a, method, seed))
     return ensure_eval(a, method, seed, noise, archived)
+
+
+def _archive_training(a, method, seed, run_dir) -> None:
+    """A finished run's learning curve and config, kept (committed) as
+    ``results/metrics/<method>-s<seed>.{jsonl,config.yaml}`` beside its evaluation report."""
+    import shutil
+
+    dest = os.path.join(a["results"], "metrics")
+    os.makedirs(dest, exist_ok=True)
+    for src, suffix in (("metrics.jsonl", ".jsonl"), ("config.yaml", ".config.yaml")):
+        path = os.path.join(run_dir, src)
+        if os.path.exists(path):
+            out = os.path.join(dest, f"{method}-s{seed}{suffix}")
+            shutil.copyfile(path, out + ".tmp")
+            os.replace(out + ".tmp", out)
 
 
 def collect(a, methods, noise_for=()):

@@ -234,3 +234,27 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
     old = dict(rep, results=[{k: v for k, v in r.items() if k != "pool"} for r in rep["results"]])
     tables._archive(a, "baseline", 1, False, old)
     assert tables._matching(tables._archived(a, "baseline", 1), {"episodes": a["episodes"], "noise": False}) is None
+
+
+def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
+    """A finished run with a matching eval.json: the tables use it as is (nothing run) and keep
+    its report, learning curve and config under results/."""
+    from experiments import tables
+
+    a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
+    run = tmp_path / "runs" / "feedback-s0"
+    run.mkdir(parents=True)
+    (run / "checkpoint.json").write_text(json.dumps({"finished": True}))
+    (run / "metrics.jsonl").write_text('{"update": 1, "sr": 0.5}\n')
+    (run / "config.yaml").write_text("curriculum: feedback\n")
+    rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 0.3,
+           "results": [{"split": "both_seen", "teacher_present": True, "pool": 256, "metrics": {"sr": 0.5},
+                        "records": {"x": [1]}}]}
+    (run / "eval.json").write_text(json.dumps(rep))
+    monkeypatch.setattr(tables, "_sh", lambda cmd: pytest.fail(f"ran {cmd}"))
+    assert tables._report(a, "feedback", 0)["results"][0]["metrics"]["sr"] == 0.5
+    res = tmp_path / "results"
+    assert (res / "metrics" / "feedback-s0.jsonl").read_text() == (run / "metrics.jsonl").read_text()
+    assert (res / "metrics" / "feedback-s0.config.yaml").read_text() == "curriculum: feedback\n"
+    assert "records" not in json.loads((res / "evals" / "feedback-s0.json").read_text())["results"][0]
+
