@@ -105,6 +105,9 @@ def goal_distances(kitchen: Kitchen, by_cat: np.ndarray) -> np.ndarray:
     return out * CELL
 
 
+_distance = jax.jit(distance)  # one compile per kitchen shape, not one per eager primitive
+
+
 def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True) -> Scene:
     resolution = check_resolution(resolution)
     if not isinstance(kitchen, Kitchen):
@@ -123,7 +126,7 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
     lift = np.asarray(objects.SIZES[:, 1] / 2, np.float32)  # object centre above the surface
     centres = cand[None, :, :] + np.stack([np.zeros(7), lift, np.zeros(7)], 1)[:, None, :].astype(np.float32)
     # [7, N, S], by the env's own distance (uncertainty.distance), so P_s and the env's success agree
-    dist = np.asarray(distance(jnp.asarray(centres[:, None, :, :]), jnp.asarray(cams[None, :, None, :])))
+    dist = np.asarray(_distance(centres[:, None, :, :], cams[None, :, None, :]))
     by_cat = seen[None] & (dist <= SUCCESS_DISTANCE)
     # P_s: slots where every category can succeed (all seven are placed every episode)
     keep = by_cat.any(axis=1).all(axis=0)
