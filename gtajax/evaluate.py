@@ -418,6 +418,9 @@ def main(argv=None) -> int:
 def _run(a: dict) -> int:
     if not a["run"]:
         raise UserError("run=<folder> is required (a folder written by python -m gtajax.train)")
+    from gtajax import compile_cache
+
+    compile_cache.enable()
     run(a)
     return 0
 

@@ -253,8 +253,10 @@ def run(cfg) -> int:
 
     import jax
 
+    from gtajax import compile_cache
     from gtajax.learn import trainer as T
 
+    compile_cache.enable()
     cfgd = config_dict(cfg)
     out = cfg.out
     if cfg.distributed:

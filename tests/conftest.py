@@ -8,7 +8,14 @@ hand-made kitchen, or the ``scenes`` factory (``scenes("kitchen_01", 16)``) for 
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# The commands' persistent compilation cache (gtajax.compile_cache) stays off in tests, for
+# every subprocess too: tests must not write to the home directory, and a cache warmed by an
+# earlier run would hide compile costs and compile bugs.
+os.environ["GTAJAX_COMPILE_CACHE"] = "0"
 
 from gtajax.world.materials import BUILTIN_MATERIALS
 from gtajax.world.spec import Box, KitchenSpec

@@ -434,3 +434,26 @@ def test_ctrl_c_saves_and_resumes(run_a, tmp_path, jax_cache):
     pa, pc = load_params(run_a), load_params(out)
     assert all(np.array_equal(pa[k], pc[k]) for k in pa)
     assert metric_rows(run_a) == metric_rows(out)
+
+
+def test_compile_cache_folder_and_switch(tmp_path):
+    """gtajax.compile_cache: on in the folder GTAJAX_COMPILE_CACHE names (a compiled program lands
+    there), off with GTAJAX_COMPILE_CACHE=0, and a user's JAX_COMPILATION_CACHE_DIR wins."""
+    code = ("import jax, jax.numpy as jnp; from gtajax import compile_cache as c; print(c.enable()); "
+            "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0); "
+            "jax.jit(lambda x: jnp.linalg.qr(x)[0].sum())(jnp.ones((96, 96))).block_until_ready()")
+    base = {k: v for k, v in os.environ.items() if k not in ("GTAJAX_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+
+    def run(**env):
+        r = subprocess.run([sys.executable, "-c", code], env=dict(base, **env), capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip().splitlines()[-1]
+
+    on = tmp_path / "xla"
+    assert run(GTAJAX_COMPILE_CACHE=str(on)) == str(on)
+    assert any(on.iterdir())  # the program was written
+    assert run(GTAJAX_COMPILE_CACHE="0") == "None"
+    mine = tmp_path / "mine"
+    assert run(GTAJAX_COMPILE_CACHE=str(on), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(mine)
+    assert run(GTAJAX_COMPILE_CACHE="1", XDG_CACHE_HOME=str(tmp_path / "xdg")) == str(tmp_path / "xdg" / "gtajax" / "xla")
