@@ -33,6 +33,7 @@ import time
 
 from experiments import paper
 from gtajax.cli import UserError, git_commit, run_cli
+from gtajax.evaluate import made_by_pool
 
 DEFAULTS = {"table": "all", "seeds": 3, "total_steps": 10_000_000, "episodes": 100, "runs": "experiments/runs",
             "results": "experiments/results", "train_args": "", "only_report": False}
@@ -95,8 +96,7 @@ def _matching(path, want) -> dict | None:
         rep = json.load(f)
     if not all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
         return None
-    # made by the pooled evaluator (each result says its pool), whose episodes the tables use
-    return rep if all("pool" in r for r in rep.get("results", [])) else None
+    return rep if made_by_pool(rep) else None
 
 
 def _archive(a, method, seed, noise, rep) -> dict:

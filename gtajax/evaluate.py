@@ -38,6 +38,7 @@ import json
 import os
 import sys
 import time
+from typing import Any, NamedTuple
 
 from gtajax.cli import UserError, git_commit, run_cli
 
@@ -131,13 +132,30 @@ def load_run_policy(run_dir) -> LoadedPolicy:
 
 @functools.lru_cache(maxsize=2)
 def _bank(split: str, kitchens: tuple, scenes: str, resolution: int):
-    """A split's kitchens (or the ``kitchens`` given) as a bank, built once per evaluation: both
-    seen and unseen objects share the training kitchens, unseen scenes and both unseen the test
-    ones (each build renders every pose of every kitchen, tens of seconds)."""
-    from gtajax.env.bank import build_bank
-    from gtajax.env.splits import split_kitchens
+    """:func:`gtajax.env.bank.split_bank`, built once per evaluation: both seen and unseen objects
+    share the training kitchens, unseen scenes and both unseen the test ones (each build renders
+    every pose of every kitchen, tens of seconds)."""
+    from gtajax.env.bank import split_bank
 
-    return build_bank(list(kitchens) or split_kitchens(split, scenes), resolution)
+    return split_bank(split, kitchens, scenes, resolution)
+
+
+class _Pool(NamedTuple):
+    """The evaluator's envs between compiled calls (one row per slot, ``rec`` one per episode)."""
+
+    state: Any  # EnvState of each slot's episode
+    obs: dict  # its compact observation
+    hidden: Any  # GRU state
+    reset: Any  # float [p]: 1 where the slot's episode starts at the next step (GRU reset)
+    episode: Any  # int32 [p]: the slot's episode index; ``cap`` = idle
+    finished: Any  # int32 []: episodes recorded so far (the next to hand out is min(p, n) + finished)
+    rec: dict  # info["episode"] of every finished episode, by episode index
+
+
+def made_by_pool(report: dict) -> bool:
+    """Whether an evaluation report comes from this pooled evaluator (each result names its pool):
+    earlier reports drew other episodes, so they neither stand in for a new one nor give γ."""
+    return all("pool" in r for r in report.get("results", []))
 
 
 @functools.lru_cache(maxsize=8)
@@ -160,7 +178,6 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
     from gtajax.env.core import EnvParams, ObjectNavEnv
     from gtajax.learn import trainer as T
     from gtajax.learn.policy import apply_policy, initial_hidden
-
     from gtajax.world.objects import NUM_CATEGORIES
 
     env = ObjectNavEnv(env_cfg, bank=_bank(env_cfg.split, env_cfg.kitchens, env_cfg.scenes, env_cfg.resolution))
@@ -181,22 +198,19 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
         ekeys = jax.vmap(lambda e: jax.random.split(jax.random.fold_in(key, e)))(jnp.arange(cap))
         obs, st0 = reset(ekeys[:, 0], per_episode)
         cobs0 = T.compact_obs(obs, feedback_mode)
-        ep = per_episode._replace(kitchens=per_episode.kitchens[0], categories=per_episode.categories[0])
-        rec = jax.eval_shape(lambda: step(ekeys[:p, 1], jax.tree.map(lambda x: x[:p], st0),
-                                          jnp.zeros((p,), jnp.int32), ep)[4])
+        st, cobs = jax.tree.map(lambda x: x[:p], (st0, cobs0))
+        rec = jax.eval_shape(lambda: step(ekeys[:p, 1], st, jnp.zeros((p,), jnp.int32), per_episode)[4])
         rec = jax.tree.map(lambda x: jnp.zeros((cap,) + x.shape[1:], x.dtype), rec["episode"])
-        first = jax.tree.map(lambda x: x[:p], (st0, cobs0))
         cur = jnp.where(jnp.arange(p) < n, jnp.arange(p), cap).astype(jnp.int32)
-        slots = (*first, initial_hidden(pcfg, p), jnp.ones((p,), jnp.float32), cur,
-                 jnp.minimum(jnp.int32(p), n), jnp.int32(0), rec)
-        return (st0, cobs0, ekeys[:, 1]), slots
+        pool = _Pool(st, cobs, initial_hidden(pcfg, p), jnp.ones((p,), jnp.float32), cur, jnp.int32(0), rec)
+        return (st0, cobs0, ekeys[:, 1]), pool
 
     @jax.jit
-    def advance(slots, params, prepared, ep, n):  # ep (the bank) an argument, never a baked constant
+    def advance(pool, params, prepared, ep, n):  # ep (the bank) an argument, never a baked constant
         st0, cobs0, run_keys = prepared
 
         def body(c, _):
-            st, cobs, h, rst, cur, nxt, fin, rec = c
+            st, cobs, h, rst, cur, fin, rec = c
             live = cur < n
             keys = jax.vmap(jax.random.fold_in)(run_keys[jnp.minimum(cur, cap - 1)], st.t)
             keys = jax.vmap(jax.random.split)(keys)
@@ -206,16 +220,16 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
             obs, st, _, done, info = step(keys[:, 1], st, a.astype(jnp.int32), ep)
             done = done & live
             rec = jax.tree.map(lambda r, e: r.at[jnp.where(done, cur, cap)].set(e, mode="drop"), rec, info["episode"])
-            new = nxt + jnp.cumsum(done.astype(jnp.int32)) - 1  # the next episodes, in slot order
+            # the next episodes, in slot order (each finished one has handed its slot on)
+            new = jnp.minimum(p, n) + fin + jnp.cumsum(done.astype(jnp.int32)) - 1
             take = done & (new < n)
             first = jax.tree.map(lambda x: x[jnp.minimum(new, cap - 1)], (st0, cobs0))
             st, cobs = pick(take, first, (st, T.compact_obs(obs, feedback_mode)))
             cur = jnp.where(done, jnp.where(take, new, cap), cur).astype(jnp.int32)
-            ended = jnp.sum(done.astype(jnp.int32))
-            return (st, cobs, h, take.astype(jnp.float32), cur, nxt + ended, fin + ended, rec), None
+            return _Pool(st, cobs, h, take.astype(jnp.float32), cur, fin + jnp.sum(done.astype(jnp.int32)), rec), None
 
-        slots, _ = jax.lax.scan(body, slots, None, length=chunk)
-        return slots
+        pool, _ = jax.lax.scan(body, pool, None, length=chunk)
+        return pool
 
     return env, start, advance, p, cap
 
@@ -254,18 +268,19 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
     per_episode = ep._replace(kitchens=jnp.asarray(np.pad(kid, (0, cap - n)))[:, None],
                               categories=jnp.asarray(np.pad(cid, (0, cap - n)))[:, None])
     prepared, slots = start(jax.random.PRNGKey(seed), per_episode, jnp.int32(n))
-    # each slot runs at most ceil(n / p) episodes of at most max_steps steps
+    # every episode is handed out by step (ceil(n / p) - 1) · max_steps (by then each busy slot has
+    # ended at least that many episodes of at most max_steps), and ends max_steps later at most
     limit = -(-(-(-n // p) * env_cfg.max_steps) // chunk)
     for _ in range(limit):
         slots = advance(slots, params, prepared, ep, jnp.int32(n))
-        finished = int(slots[6])
+        finished = int(slots.finished)
         if progress is not None:
             progress(finished, n)
         if finished == n:
             break
     else:
         raise RuntimeError("some evaluation episodes did not end within max_steps")
-    rec = jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(slots[7]))
+    rec = jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(slots.rec))
     out = M.aggregate(rec, np.ones(n, bool))
     metrics = {k: float(v) for k, v in out.items() if k != "sums"}
     records = {k: v.tolist() for k, v in rec.items()}
@@ -303,8 +318,10 @@ def _baseline_row(path: str, episodes: int, seed: int) -> dict | None:
     e = rep.get("eval", {})
     if (e.get("episodes"), e.get("seed"), e.get("greedy"), e.get("random")) != (episodes, seed, False, False):
         return None
+    if not made_by_pool(rep):
+        return None
     rows = [r for r in rep.get("results", []) if r.get("split") == "both_seen" and not r.get("teacher_present")
-            and "pool" in r and r.get("metrics", {}).get("all_dlambda") is not None]
+            and r.get("metrics", {}).get("all_dlambda") is not None]
     return rows[0] if rows else None
 
 

@@ -12,9 +12,9 @@ import os
 
 import pytest
 
-# The commands' persistent compilation cache (gtajax.compile_cache) stays off in tests, for
-# every subprocess too: tests must not write to the home directory, and a cache warmed by an
-# earlier run would hide compile costs and compile bugs.
+# The commands' default persistent compilation cache (gtajax.compile_cache, ~/.cache) stays off
+# in tests, for every subprocess too: tests must not write to the home directory.  Tests that
+# share compiles between processes name their own per-session folder (test_train's jax_cache).
 os.environ["GTAJAX_COMPILE_CACHE"] = "0"
 
 from gtajax.world.materials import BUILTIN_MATERIALS

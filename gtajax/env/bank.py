@@ -35,6 +35,14 @@ class Bank(NamedTuple):
     goal_distance: jax.Array  # float32 [T_cells, S_max, 7] metres to the nearest success cell (shaping)
 
 
+def split_bank(split: str, kitchens, scenes: str, resolution: int) -> tuple[Bank, list[Scene]]:
+    """The bank of ``kitchens`` (names, paths or specs), or of the split's kitchen set from
+    ``scenes`` when none are given: what an env of that config draws from."""
+    from gtajax.env.splits import split_kitchens
+
+    return build_bank(list(kitchens) or split_kitchens(split, scenes), resolution)
+
+
 def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
     scenes = [k if isinstance(k, Scene) else build_scene(k, resolution) for k in kitchens]
     for s in scenes:

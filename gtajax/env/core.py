@@ -34,8 +34,8 @@ import numpy as np
 from gtajax import uncertainty as unc
 from gtajax.env import feedback as fb
 from gtajax.env import language
-from gtajax.env.bank import Bank, build_bank
-from gtajax.env.splits import check_split, split_categories, split_kitchens
+from gtajax.env.bank import Bank, split_bank
+from gtajax.env.splits import check_split, split_categories
 from gtajax.render import camera, packed
 from gtajax.render.frame import packed_view
 from gtajax.render.visibility import SUCCESS_DISTANCE
@@ -135,7 +135,7 @@ class ObjectNavEnv:
     """Object-goal navigation with an Ask action; see the module docstring."""
 
     def __init__(self, config: EnvConfig | None = None, bank: tuple | None = None, **kwargs):
-        """``bank``: a ``(Bank, scenes)`` pair from :func:`gtajax.env.bank.build_bank` of the
+        """``bank``: a ``(Bank, scenes)`` pair from :func:`gtajax.env.bank.split_bank` of the
         config's kitchens at its resolution, to share one bank between envs that differ only in
         feedback or η (the evaluation tool); built from the config when omitted."""
         self.config = config if config is not None else EnvConfig(**kwargs)
@@ -161,7 +161,7 @@ class ObjectNavEnv:
             if self._bank is not None:
                 bank, scenes = self._bank
             else:
-                bank, scenes = build_bank(list(cfg.kitchens) or split_kitchens(cfg.split, cfg.scenes), cfg.resolution)
+                bank, scenes = split_bank(cfg.split, cfg.kitchens, cfg.scenes, cfg.resolution)
             cats = [objects.category_id(c) for c in cfg.categories] or split_categories(cfg.split)
             table = language.load_language_table()
             self._scenes = scenes
