@@ -5,7 +5,9 @@ jax       : one jitted ``lax.scan`` over ``T`` steps of the vmapped ``ObjectNavE
             uncertainty map on, default resolution (32 px), the both_seen split (10 kitchens).  The
             observation is kept alive by folding a checksum of its pixels and feedback mask into
             the carry (otherwise XLA would drop the render).  Timed after a warm-up call; median
-            (and best) of ``--repeats`` calls.
+            (and best) of ``--repeats`` calls.  The batch is split over the host's XLA devices
+            (one per core, ``--devices``) by ``jax.shard_map``, as the trainer splits it; the
+            map-off batch is also timed on one device (``jax_1dev``: the scaling).
 gym       : the same through ``gtajax.interop.gym.ObjectNavVectorEnv`` (numpy actions in, numpy
             observations/infos out, per step), when that module exists.
 reference : ``tests/reference_env.py`` — the NumPy one-env-at-a-time step (rendering each frame with
@@ -115,14 +117,18 @@ def obs_bytes_per_step(env) -> int:
     return int(sum(np.prod(x.shape, dtype=np.int64) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(cobs)))
 
 
-def rollout_fn(env, steps: int):
+def rollout_fn(env, steps: int, mesh=None):
     """jit(scan of the vmapped step): (key, states, params) → (states, checksum, episodes ended).
 
-    ``params`` (the bank, hundreds of MB) enter as an argument, never as a compiled constant."""
+    ``params`` (the bank, hundreds of MB) enter as an argument, never as a compiled constant.
+    With a ``mesh`` (axis "d") the batch is split over its devices by ``jax.shard_map``, as the
+    trainer splits it: each device steps its own envs with its own key."""
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     n_actions = env.num_actions
 
     def run(key, states, params):
+        if mesh is not None:
+            key = jax.random.fold_in(key, jax.lax.axis_index("d"))
         def body(carry, _):
             key, states, acc, eps = carry
             key, ka, ks = jax.random.split(key, 3)
@@ -136,16 +142,37 @@ def rollout_fn(env, steps: int):
 
         init = (key, states, jnp.uint32(0), jnp.int32(0))
         (key, states, acc, eps), _ = jax.lax.scan(body, init, None, length=steps)
+        if mesh is not None:
+            acc, eps = jax.lax.psum(acc, "d"), jax.lax.psum(eps, "d")
         return states, acc, eps
 
-    return jax.jit(run)
+    if mesh is None:
+        return jax.jit(run)
+    from jax.sharding import PartitionSpec as P
+
+    return jax.jit(jax.shard_map(run, mesh=mesh, in_specs=(P(), P("d"), P()), out_specs=(P("d"), P(), P()),
+                                 check_vma=False))
 
 
-def time_jax(env, batch, steps, repeats, seed=0):
+def _mesh(batch, devices):
+    """A 1-D mesh over ``devices`` host devices (None: one device, or a batch they do not divide)."""
+    n = min(devices, len(jax.devices()))
+    if n <= 1 or batch % n:
+        return None
+    return jax.make_mesh((n,), ("d",), devices=jax.devices()[:n])
+
+
+def time_jax(env, batch, steps, repeats, seed=0, devices=1):
     params = env.default_params()
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    fn = rollout_fn(env, steps)
+    mesh = _mesh(batch, devices)
+    if mesh is not None:
+        from jax.sharding import NamedSharding, PartitionSpec as P
+
+        states = jax.device_put(states, NamedSharding(mesh, P("d")))
+        params = jax.device_put(params, NamedSharding(mesh, P()))
+    fn = rollout_fn(env, steps, mesh)
     t0 = time.perf_counter()
     states, acc, eps = fn(jax.random.PRNGKey(seed + 1), states, params)  # compile + warm-up
     jax.block_until_ready(acc)
@@ -160,6 +187,7 @@ def time_jax(env, batch, steps, repeats, seed=0):
     n = batch * steps
     return {
         "batch": batch,
+        "devices": 1 if mesh is None else mesh.size,
         "scan_steps": steps,
         "steps_per_s_median": n / statistics.median(times),
         "steps_per_s_best": n / min(times),
@@ -249,6 +277,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="tiny smoke run")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="JSON output path")
     ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--devices", type=int, default=0,
+                    help="XLA host devices the jax scan is split over (0 = one per core; set at start-up)")
     args = ap.parse_args(argv)
     cfg = dict(QUICK if args.quick else FULL)
     if args.repeats:
@@ -288,19 +318,26 @@ def main(argv=None) -> int:
 
     header = f"{'path':<28s} {'envs':>6s} {'steps/s (med)':>14s} {'steps/s (best)':>14s} {'compile s':>9s}"
     print(header)
+    nd = len(jax.devices())  # one per core unless --devices says otherwise (see __main__)
     jax_rows = []
     for b in cfg["batches"]:
-        r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"])
+        r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=nd)
         jax_rows.append(r)
-        print(_row("jax scan (Φ on)", r), flush=True)
+        print(_row(f"jax scan (Φ on), {r['devices']} dev", r), flush=True)
     result["jax"] = jax_rows
+    result["jax_1dev"] = []  # the scaling: the same scan on one device
+    if nd > 1:
+        for b in cfg["map_off_batches"]:
+            r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=1)
+            result["jax_1dev"].append(r)
+            print(_row("jax scan (Φ on), 1 dev", r), flush=True)
 
     off_rows = []
     for b in cfg["map_off_batches"]:
         on = next(r for r in jax_rows if r["batch"] == b)
         for variant in cfg["map_off_variants"]:
             with _MapOff(variant == "map_off"):
-                r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"])
+                r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=nd)
             r["variant"] = variant
             r["map_share_of_step"] = 1.0 - on["steps_per_s_median"] / r["steps_per_s_median"]
             off_rows.append(r)
@@ -312,7 +349,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         env_hi = make_env(cfg["split"], cfg["hires_kitchens"], res_hi)
         hb = time.perf_counter() - t0
-        r = time_jax(env_hi, b_hi, _scan_len(cfg, b_hi), cfg["repeats"])
+        r = time_jax(env_hi, b_hi, _scan_len(cfg, b_hi), cfg["repeats"], devices=nd)
         r.update(resolution=res_hi, bank_build_s=hb, kitchens=list(cfg["hires_kitchens"]))
         result["hires"].append(r)
         print(_row(f"jax scan (Φ on) {res_hi} px", r), flush=True)
@@ -356,9 +393,24 @@ def main(argv=None) -> int:
     return 0
 
 
+def _devices_arg(argv) -> int:
+    for i, a in enumerate(argv):
+        if a == "--devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--devices="):
+            return int(a.split("=", 1)[1])
+    return 0
+
+
 if __name__ == "__main__":
-    if HUGETLB not in os.environ.get("GLIBC_TUNABLES", ""):
-        env = dict(os.environ)
+    # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core
+    # (--devices), both read when the process starts, hence the re-exec
+    env = dict(os.environ)
+    if HUGETLB not in env.get("GLIBC_TUNABLES", ""):
         env["GLIBC_TUNABLES"] = (env["GLIBC_TUNABLES"] + ":" + HUGETLB) if env.get("GLIBC_TUNABLES") else HUGETLB
+    n = _devices_arg(sys.argv[1:]) or os.cpu_count() or 1
+    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    if env != dict(os.environ):
         os.execve(sys.executable, [sys.executable] + sys.argv, env)
     sys.exit(main())

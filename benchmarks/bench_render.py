@@ -12,6 +12,7 @@ env variants (separate processes): ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` and
          devices by ``jax.shard_map`` (PERFORMANCE_NOTES.md).
 
     python benchmarks/bench_render.py              # full run (several minutes on 2 cores)
+    python benchmarks/bench_render.py --devices 1  # the hot path on one XLA device only
     python benchmarks/bench_render.py --quick      # smoke run, tiny sizes, no env variants
 
 Timings: one warm-up call (compile) + one more, then ``--repeats`` timed calls with
@@ -263,6 +264,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(DEFAULT_OUT))
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--no-env-sweep", action="store_true", help="skip the GLIBC_TUNABLES / 2-device processes")
+    ap.add_argument("--devices", type=int, default=0, help="host devices for the main run (0 = one per core)")
     ap.add_argument("--one-off-all", action="store_true", help="build every built-in kitchen at 32 px for the one-off table")
     ap.add_argument("--variant-child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -299,9 +301,14 @@ def main(argv=None) -> int:
     k = load_kitchen(args.kitchen)
     for res in cfg["resolutions"]:
         s = build_scene(k, res)
-        r = bench_cached(s, res, cfg["batches"], cfg["repeats"], variant="packed")
+        # the hot path on all of the host's devices (one per core, as training and bench_env run),
+        # and at the target's batch on one device too: the scaling
+        r = bench_cached(s, res, cfg["batches"], cfg["repeats"], variant="packed", shard=True)
+        if len(jax.devices()) > 1:
+            r += bench_cached(s, res, (cfg["ablation_batch"],), cfg["repeats"], variant="packed")
         rows += r
-        print(f"cached {res}px: " + ", ".join(f"B={x['batch']} {x['fps_median']:,.0f}" for x in r), flush=True)
+        print(f"cached {res}px: " + ", ".join(f"B={x['batch']} {x['fps_median']:,.0f} ({x['devices']} dev)"
+                                              for x in r), flush=True)
         r = bench_direct(s, res, cfg["direct_batches"][res], cfg["repeats"])
         rows += r
         print(f"direct {res}px: " + ", ".join(f"B={x['batch']} {x['fps_median']:,.0f}" for x in r), flush=True)
@@ -327,18 +334,25 @@ def main(argv=None) -> int:
     return 0
 
 
+def target_row(result: dict, res: int):
+    """The hot-path row the target is read from: cached, packed, batch 4096, the most devices."""
+    got = [r for r in result["throughput"] if r["path"] == "cached" and r["variant"] == "packed"
+           and r["resolution"] == res and r["batch"] == 4096]
+    return max(got, key=lambda r: r["devices"]) if got else None
+
+
 def print_table(result: dict) -> None:
     print(f"\nrender throughput, {result['kitchen']}, {result['objects']} objects, jax {result['jax']} "
           f"({result['backend']}, {result['machine']['cpus']} CPUs)")
-    print(f"{'path':8s} {'variant':11s} {'px':>4s} {'batch':>6s} {'frames/s (median)':>18s} {'best':>11s}")
+    print(f"{'path':8s} {'variant':11s} {'px':>4s} {'batch':>6s} {'dev':>3s} {'frames/s (median)':>18s} {'best':>11s}")
     for r in result["throughput"] + result["ablations"]:
-        print(f"{r['path']:8s} {r['variant']:11s} {r['resolution']:4d} {r['batch']:6d} {r['fps_median']:18,.0f} "
-              f"{r['fps_best']:11,.0f}")
+        print(f"{r['path']:8s} {r['variant']:11s} {r['resolution']:4d} {r['batch']:6d} {r['devices']:3d} "
+              f"{r['fps_median']:18,.0f} {r['fps_best']:11,.0f}")
     for res, tgt in TARGETS.items():
-        got = [r for r in result["throughput"] if r["path"] == "cached" and r["resolution"] == res and r["batch"] == 4096]
+        got = target_row(result, res)
         if got:
-            print(f"target {res}px cached B=4096: {tgt:,} frames/s; measured {got[0]['fps_median']:,.0f} "
-                  f"({'met' if got[0]['fps_median'] >= tgt else 'NOT met'})")
+            print(f"target {res}px cached B=4096 ({got['devices']} dev): {tgt:,} frames/s; measured "
+                  f"{got['fps_median']:,.0f} ({'met' if got['fps_median'] >= tgt else 'NOT met'})")
     print(f"\n{'kitchen':12s} {'px':>4s} {'build s':>8s} {'cache MB':>9s} {'poses':>6s} {'slots':>6s}")
     for r in result["one_off"]:
         print(f"{r['kitchen']:12s} {r['resolution']:4d} {r['build_seconds']:8.2f} {r['cache_mb']:9.1f} {r['poses']:6d} "
@@ -352,5 +366,19 @@ def print_table(result: dict) -> None:
     print(f"peak RSS {result['peak_rss_mb']:.0f} MB, wall {result['wall_seconds']:.0f} s")
 
 
+def reexec(argv) -> None:
+    """Run as ``python -m gtajax.train`` runs: huge-page malloc and one XLA host device per core
+    (``--devices``), set before XLA starts, i.e. by re-executing this script once."""
+    if os.environ.get("GTAJAX_NO_REEXEC") == "1" or "--variant-child" in argv:
+        return
+    n = next((int(argv[i + 1]) for i, a in enumerate(argv[:-1]) if a == "--devices"), 0) or os.cpu_count() or 1
+    env = dict(os.environ, GTAJAX_NO_REEXEC="1")
+    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
+    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
+
+
 if __name__ == "__main__":
+    reexec(sys.argv[1:])
     sys.exit(main())

@@ -113,6 +113,8 @@ def summarize(out: Path) -> dict:
         s["speedup_vs_numpy"] = sp.get("ratio")
         s["env_settings"] = {k: env.get(k) for k in ("resolution", "feedback", "uncertainty_map", "auto_reset",
                                                      "num_kitchens")}
+        best_row = next((r for r in env.get("jax", []) if r.get("batch") == sp.get("best_jax_batch")), {})
+        s["env_settings"]["devices"] = best_row.get("devices", 1)
     if peers:
         rows = [r for r in peers["rows"] if r.get("steps_per_s")]
         best = {}

@@ -450,6 +450,73 @@ def test_encoder_equals_one_conv_over_concatenated_channels(tiny_policy):
     np.testing.assert_allclose(ours, h, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.parametrize("cfg", [TINY, PolicyConfig(image_size=16, encoder_patches=(2, 2, 2),
+                                                     encoder_channels=(3, 5, 4), encoder_dense=0)],
+                         ids=["mask+dense", "3 layers"])
+def test_kmajor_encoder_equals_patch_order_encoder(cfg):
+    """The update's channel-major encoder (pixels [k*k, N, h, w]) gives the features and the
+    gradients of the rollout's row-major one (the same frames, [N, H, W])."""
+    from gtajax.learn.policy import encode_pixels, encode_pixels_kmajor, patch_pixels_kmajor
+
+    r = np.random.default_rng(5)
+    n, s, k0 = 6, cfg.image_size, cfg.encoder_patches[0]
+    depth_mm = r.integers(0, 8000, size=(n, s, s), dtype=np.uint32)
+    px = r.integers(0, 1 << 16, size=(n, s, s), dtype=np.uint32) | (depth_mm << 16)
+    px = jnp.asarray(px | (r.integers(0, 2, size=(n, s, s), dtype=np.uint32) << 31))
+    gate = jnp.asarray(r.integers(0, 2, size=n).astype(bool))
+
+    @jax.jit  # one program: eager op-by-op dispatch would take seconds
+    def both(key, px, gate):
+        enc = jax.tree.map(lambda x: x + 0.01, init_policy(key, cfg)["encoder"])  # non-zero biases
+        xk = patch_pixels_kmajor(px, k0)
+        ref = encode_pixels(enc, cfg, px, gate)
+        w = jnp.sin(jnp.arange(ref.size, dtype=jnp.float32)).reshape(ref.shape)
+        g_ref = jax.grad(lambda e: jnp.sum(encode_pixels(e, cfg, px, gate) * w))(enc)
+        g_ours = jax.grad(lambda e: jnp.sum(encode_pixels_kmajor(e, cfg, xk, gate) * w))(enc)
+        return xk, ref, encode_pixels_kmajor(enc, cfg, xk, gate), g_ref, g_ours
+
+    xk, ref, ours, g_ref, g_ours = both(jax.random.PRNGKey(1), px, gate)
+    assert xk.shape == (k0 * k0, n, s // k0, s // k0)
+    # patch rows are dy*k + dx of the frame
+    np.testing.assert_array_equal(np.asarray(xk[1 * k0 + 0, 2, 3, 1]), np.asarray(px[2, 3 * k0 + 1, 1 * k0 + 0]))
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_ours), jax.tree.leaves(g_ref)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
+    assert any(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(g_ref))
+
+
+def test_target_table_equals_per_row_embedding(tiny_policy, jit_seq):
+    """obs target_index + target_rows (C names projected once, then gathered) is the same input
+    as each step's own target_embedding row: same outputs, same gradients."""
+    t_len, b, c = 4, 3, 5
+    obs = _obs(TINY, (t_len, b), seed=7)
+    r = np.random.default_rng(8)
+    rows = jnp.asarray(r.normal(size=(c, TINY.embedding_dim)), jnp.float32)
+    idx = jnp.asarray(r.integers(0, c, size=(t_len, b)), jnp.int32)
+    per_row = dict(obs, target_embedding=rows[idx])
+    table = {k: v for k, v in obs.items() if k != "target_embedding"}
+    table.update(target_index=idx, target_rows=rows)
+    h0, resets = jnp.zeros((b, TINY.gru_size)), jnp.zeros((t_len, b))
+
+    @jax.jit
+    def out_and_grad(params, o):
+        def f(p):
+            lg, v, _ = apply_policy_seq(p, TINY, o, h0, resets)
+            return jnp.sum(jnp.sin(lg)) + jnp.sum(v)
+        return apply_policy_seq(params, TINY, o, h0, resets)[:2], jax.grad(f)(params)["target"]
+
+    (lg_a, v_a), g_a = out_and_grad(tiny_policy, per_row)
+    (lg_b, v_b), g_b = out_and_grad(tiny_policy, table)
+    np.testing.assert_allclose(np.asarray(lg_b), np.asarray(lg_a), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(v_b), np.asarray(v_a), rtol=1e-5, atol=1e-6)
+    for x, y in zip(jax.tree.leaves(g_b), jax.tree.leaves(g_a)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+    assert float(jnp.abs(g_a["w"]).max()) > 0
+    # and the target really matters: another index changes the logits
+    other = dict(table, target_index=(idx + 1) % c)
+    assert not np.allclose(np.asarray(out_and_grad(tiny_policy, other)[0][0]), np.asarray(lg_b))
+
+
 def test_policy_step_shapes_and_jit(tiny_policy, jit_step):
     b = 5
     obs = _obs(TINY, (b,))

@@ -189,7 +189,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
     from gtajax.env.core import ASK
     from gtajax.learn import trainer as T
     from gtajax.learn.distributions import log_prob
-    from gtajax.learn.policy import apply_policy, apply_policy_seq, patch_pixels
+    from gtajax.learn.policy import apply_policy, apply_policy_seq, patch_pixels, patch_pixels_kmajor
 
     tr = tiny_trainer
     pcfg = tr.policy_cfg
@@ -213,7 +213,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         # zero-state check: a huge hidden state in place of the real one changes nothing at resets
         h = traj["hidden0"]
         for t in range(reset.shape[0]):
-            o_t = jax.tree.map(lambda x: x[t], pobs)
+            o_t = {k: v if k == "target_rows" else v[t] for k, v in pobs.items()}  # the table is not per step
             lg, _, h_next = apply_policy(params, pcfg, o_t, h, traj["reset"][t])
             lg_junk, _, _ = apply_policy(params, pcfg, o_t, h + 100.0, traj["reset"][t])
             lg_zero, _, _ = apply_policy(params, pcfg, o_t, jnp.zeros_like(h), jnp.zeros_like(traj["reset"][t]))
@@ -241,12 +241,20 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         lg_p, v_p, _ = apply_policy_seq(params, pcfg, patched, traj["hidden0"], traj["reset"])
         np.testing.assert_allclose(np.asarray(lg_p), np.asarray(logits_seq), rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(np.asarray(v_p), np.asarray(values_seq), rtol=1e-6, atol=1e-6)
-        # binary feedback (any target pixel in view) reads either layout alike
+        # ... and the layout the update really uses: patch position leading, channel-major encoder
+        obs_k = {k: v for k, v in obs.items() if k != "pixels"}
+        obs_k["pixels_kmajor"] = patch_pixels_kmajor(obs["pixels"], pcfg.encoder_patches[0])
+        lg_k, v_k, _ = apply_policy_seq(params, pcfg, T.policy_obs(obs_k, emb, pcfg), traj["hidden0"], traj["reset"])
+        np.testing.assert_allclose(np.asarray(lg_k), np.asarray(logits_seq), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(v_k), np.asarray(values_seq), rtol=1e-5, atol=1e-5)
+        # binary feedback (any target pixel in view) reads every layout alike
         bcfg = dataclasses.replace(pcfg, use_feedback_scalar=True)
         fb = T.policy_obs(obs, emb, bcfg)["feedback_scalar"]
         fb_p = T.policy_obs(obs_patched, emb, bcfg)["feedback_scalar"]
+        fb_k = T.policy_obs(obs_k, emb, bcfg)["feedback_scalar"]
         assert fb.shape == reset.shape
         np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_p))
+        np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_k))
         np.testing.assert_array_equal(np.asarray(fb), np.where(asked, bit.any(axis=(-2, -1)), -1.0))
     assert seen_reset > 0 and seen_cont > 0
 

@@ -11,6 +11,9 @@ key                  dtype / shape           meaning
                                              original code: ``(clip(d,0,5)/5 - 0.5) / 0.25``
 ``mask``             float/bool ``[B,H,W]``  segmentation-feedback channel (``use_mask``)
 ``target_embedding`` float32 ``[B,384]``     sentence embedding of the target object name
+``target_index``     int32 ``[B]``           alternative to ``target_embedding``: the row of
+``target_rows``      float32 ``[C,384]``     ``target_rows`` (the C target names' embeddings,
+                                             one table for the whole batch) to use
 ``teacher_present``  float/bool ``[B]``      1 where the teacher is available
 ``prev_action``      int32 ``[B]``           last action; ``-1`` or ``num_actions`` = "none"
                                              (episode start). Forced to "none" where
@@ -19,6 +22,9 @@ key                  dtype / shape           meaning
 ``feedback_embedding`` float32 ``[B,384]``   language feedback (``use_feedback_embedding``)
 ``pixels``           uint32 ``[B,H,W]``      alternative to rgb/depth/mask: packed frames
                                              (``gtajax.render.packed``), see ``encode_pixels``
+``pixels_kmajor``    uint32 ``[k*k,B,h,w]``  the same frames, patch position leading (the
+                                             sequence version: ``[k*k, T, B, h, w]``), see
+                                             ``encode_pixels_kmajor``
 ``mask_gate``        bool ``[B]``            with ``pixels``: mask = target bit & gate
 ==================== ======================= ================================================
 
@@ -261,7 +267,68 @@ def patch_pixels(pixels, k: int):
     return x.reshape(lead + x.shape[1:])
 
 
+def patch_pixels_kmajor(pixels, k: int):
+    """Packed frames ``[..., H, W]`` -> ``[k*k, ..., H/k, W/k]``: the position inside the k x k
+    patch leads (rows ``dy*k + dx``), the layout :func:`encode_pixels_kmajor` reads. The PPO
+    update does this once per rollout."""
+    lead, (h, w) = pixels.shape[:-2], pixels.shape[-2:]
+    if h % k or w % k:
+        raise ValueError(f"patch_pixels_kmajor: frame {(h, w)} not divisible by patch {k}")
+    x = pixels.reshape(lead + (h // k, k, w // k, k))
+    n = len(lead)
+    x = jnp.transpose(x, (n + 1, n + 3) + tuple(range(n)) + (n, n + 2))
+    return x.reshape((k * k,) + lead + (h // k, w // k))
+
+
+def encode_pixels_kmajor(enc, cfg: PolicyConfig, xk, mask_gate=None):
+    """:func:`encode_pixels` with the features channel-major: ``xk [k*k, N, h, w] uint32``
+    (:func:`patch_pixels_kmajor`), ``mask_gate [N]`` -> ``[N, F]``, equal up to float rounding.
+
+    Why: the gradient of a patch conv is ``dW = X^T dY`` with X of N*h*w rows and a few
+    columns. With X stored rows-of-samples, XLA's CPU matmul transposes and packs the whole of
+    X for it; stored channel-major (``[K, N*h*w]``) it is a plain matmul. On the default 32 px
+    encoder this makes the encoder's forward + backward ≈ 1.5x faster (benchmarks/README.md).
+    Every conv layer runs as ``W^T [C_out, K] @ X [K, N*h*w]``; the last map is transposed to
+    ``[N, (y, x, c)]``, the flatten order of :func:`encode_pixels`."""
+    kk, n = xk.shape[0], xk.shape[1]
+    k0 = cfg.encoder_patches[0]
+    if kk != k0 * k0:
+        raise ValueError(f"encode_pixels_kmajor: {kk} patch rows, the first layer's patch is {k0}x{k0}")
+    p0 = enc["conv0"]
+    c0 = p0["b"].shape[0]
+    x = jnp.asarray(xk, jnp.uint32)
+    gh, gw = x.shape[2], x.shape[3]
+    r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
+    chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
+             ((b << 3) | (b >> 2)).astype(F32),
+             normalise_depth(((x >> 16) & 32767).astype(F32) * (1.0 / 1000.0))]
+    w_rgb = p0["w_rgb"].reshape(kk, 3, c0) * (1.0 / 255.0)
+    ws = [w_rgb[:, 0], w_rgb[:, 1], w_rgb[:, 2], p0["w_depth"]]
+    if cfg.use_mask:
+        if mask_gate is None:
+            raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
+        gate = jnp.asarray(mask_gate, jnp.bool_)[None, :, None, None]
+        chans.append(((x >> 31) == 1).__and__(gate).astype(F32))
+        ws.append(p0["w_mask"])
+    bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
+    xs = jnp.concatenate(chans, axis=0).reshape(len(chans) * kk, n * gh * gw)  # rows (channel, dy, dx)
+    h = relu(jnp.concatenate(ws, axis=0).T @ xs + bias[:, None])  # [c0, N*gh*gw]
+    c = c0
+    for i, k in enumerate(cfg.encoder_patches[1:], start=1):
+        p = enc[f"conv{i}"]
+        h = h.reshape(c, n, gh // k, k, gw // k, k).transpose(3, 5, 0, 1, 2, 4)  # rows (dy, dx, c)
+        gh, gw = gh // k, gw // k
+        h = relu(p["w"].T @ h.reshape(k * k * c, n * gh * gw) + p["b"][:, None])
+        c = p["b"].shape[0]
+    h = h.reshape(c, n, gh * gw).transpose(1, 2, 0).reshape(n, gh * gw * c)
+    if cfg.encoder_dense:
+        h = relu(dense_apply(enc["dense"], h))
+    return h
+
+
 def _encode_obs(params, cfg: PolicyConfig, obs):
+    if "pixels_kmajor" in obs:
+        return encode_pixels_kmajor(params["encoder"], cfg, obs["pixels_kmajor"], obs.get("mask_gate"))
     if "pixels" in obs and "rgb" not in obs:
         return encode_pixels(params["encoder"], cfg, obs["pixels"], obs.get("mask_gate"))
     return encode_image(params["encoder"], cfg, obs["rgb"], obs["depth"], obs.get("mask"))
@@ -272,8 +339,12 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
 
     The image comes from ``rgb``/``depth``/``mask`` or, when ``rgb`` is absent, from packed
     ``pixels`` (+ ``mask_gate``), see :func:`encode_pixels`."""
-    feats = [_encode_obs(params, cfg, obs),
-             relu(dense_apply(params["target"], obs["target_embedding"].astype(F32))),
+    if "target_index" in obs:  # project the few target names once, then gather (same numbers)
+        table = relu(dense_apply(params["target"], obs["target_rows"].astype(F32)))
+        target = jnp.take(table, jnp.asarray(obs["target_index"], jnp.int32), axis=0)
+    else:
+        target = relu(dense_apply(params["target"], obs["target_embedding"].astype(F32)))
+    feats = [_encode_obs(params, cfg, obs), target,
              jnp.asarray(obs["teacher_present"], F32)[:, None],
              _prev_action_onehot(cfg, obs["prev_action"], reset)]
     if cfg.use_feedback_scalar:
@@ -312,7 +383,14 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets):
     on all T*B rows at once; only the recurrent matmul is scanned.
     """
     t, b = resets.shape
+    obs_seq = dict(obs_seq)
+    kmajor = obs_seq.pop("pixels_kmajor", None)  # [k*k, T, B, h, w]: the patch axis leads
+    rows = obs_seq.pop("target_rows", None)  # [C, E]: not per step
     flat = jax.tree_util.tree_map(lambda x: x.reshape((t * b,) + x.shape[2:]), obs_seq)
+    if kmajor is not None:
+        flat["pixels_kmajor"] = kmajor.reshape((kmajor.shape[0], t * b) + kmajor.shape[3:])
+    if rows is not None:
+        flat["target_rows"] = rows
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)

@@ -52,9 +52,10 @@ from gtajax.env.core import ASK, EnvConfig, ObjectNavEnv
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm, linear_schedule
 from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, init_policy,
-                                 initial_hidden, patch_pixels)
+                                 initial_hidden, patch_pixels_kmajor)
 from gtajax.learn.ppo import PPOLossConfig, gae, ppo_loss_from_outputs
 from gtajax.render import packed
+from gtajax.world.objects import NUM_CATEGORIES
 
 F32 = jnp.float32
 AXIS = "batch"
@@ -247,13 +248,19 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig, packed_pixels: bool =
     decoded inside its first layer by ``policy.encode_pixels``, the fast path); ``False``
     decodes ``rgb``/``depth``/``mask`` here (the reference path; same numbers up to rounding).
     """
-    px = cobs["pixels"]
-    obs = {"target_embedding": embeddings[language.target_sentence_index(cobs["target"])],
+    kmajor = "pixels_kmajor" in cobs  # the update's layout [k*k, ..., h, w] (policy.patch_pixels_kmajor)
+    px = cobs["pixels_kmajor"] if kmajor else cobs["pixels"]
+    # the target name as an index into the C names' embeddings: the policy projects C rows,
+    # not one 384-float row per step (policy.gru_inputs)
+    obs = {"target_index": cobs["target"],
+           "target_rows": embeddings[language.target_sentence_index(jnp.arange(NUM_CATEGORIES))],
            "teacher_present": cobs["teacher_present"].astype(F32),
            "prev_action": cobs["prev_action"]}
     asked_ok = (cobs["prev_action"] == ASK) & cobs["teacher_present"]
+    if kmajor and not packed_pixels:
+        raise ValueError("policy_obs: packed_pixels=False needs obs['pixels'], not 'pixels_kmajor'")
     if packed_pixels:
-        obs["pixels"] = px
+        obs["pixels_kmajor" if kmajor else "pixels"] = px
         if pcfg.use_mask:
             obs["mask_gate"] = asked_ok
     else:
@@ -262,7 +269,10 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig, packed_pixels: bool =
             obs["mask"] = (packed.unpack_mask(px) & asked_ok[..., None, None]).astype(F32)
     if pcfg.use_feedback_scalar:
         bit = packed.unpack_mask(px)
-        pix_axes = tuple(range(asked_ok.ndim, bit.ndim))  # [..., H, W] or patch order
+        if kmajor:  # [k*k, ..., h, w]
+            pix_axes = (0, bit.ndim - 2, bit.ndim - 1)
+        else:  # [..., H, W] or patch order [..., h, w, k*k]
+            pix_axes = tuple(range(asked_ok.ndim, bit.ndim))
         obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
     if pcfg.use_feedback_embedding:
         obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
@@ -456,8 +466,11 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     def learn_local(state: TrainState, traj, eparams, key):
         adv, ret = gae(traj["reward"], traj["value"], traj["done"], traj["last_value"],
                        cfg.gamma, cfg.gae_lambda)
-        # the first conv's patches laid out once here, not in each of the epochs' minibatches
-        obs = dict(traj["obs"], pixels=patch_pixels(traj["obs"]["pixels"], pcfg.encoder_patches[0]))
+        # the first conv's patches laid out once here, not in each of the epochs' minibatches,
+        # position-in-patch leading: the encoder then runs channel-major (see
+        # policy.encode_pixels_kmajor: its weight gradients need no transposed copy of X)
+        obs = dict(traj["obs"])
+        obs["pixels_kmajor"] = patch_pixels_kmajor(obs.pop("pixels"), pcfg.encoder_patches[0])
         data = {"obs": obs, "reset": traj["reset"], "actions": traj["action"],
                 "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
                 "returns": ret}
@@ -486,7 +499,10 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
             if M == 1:
                 return minibatch(carry, dict(data, hidden0=h0))
             sel = jax.random.permutation(k, Bl).reshape(M, mbs)
-            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), data)
+            pix = data["obs"]["pixels_kmajor"]  # [k*k, T, B, h, w]: envs on axis 2
+            rest = dict(data, obs={kk: v for kk, v in data["obs"].items() if kk != "pixels_kmajor"})
+            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), rest)
+            mbs_data["obs"]["pixels_kmajor"] = jnp.moveaxis(jnp.take(pix, sel, axis=2), 2, 0)
             mbs_data["hidden0"] = jnp.take(h0, sel, axis=0)
             return jax.lax.scan(minibatch, carry, mbs_data)
 
