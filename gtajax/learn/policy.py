@@ -287,7 +287,7 @@ def encode_pixels_kmajor(enc, cfg: PolicyConfig, xk, mask_gate=None):
     Why: the gradient of a patch conv is ``dW = X^T dY`` with X of N*h*w rows and a few
     columns. With X stored rows-of-samples, XLA's CPU matmul transposes and packs the whole of
     X for it; stored channel-major (``[K, N*h*w]``) it is a plain matmul. On the default 32 px
-    encoder this makes the encoder's forward + backward ≈ 1.5x faster (benchmarks/README.md).
+    encoder this makes the encoder's forward + backward ≈ 1.5x faster (docs/choices.md).
     Every conv layer runs as ``W^T [C_out, K] @ X [K, N*h*w]``; the last map is transposed to
     ``[N, (y, x, c)]``, the flatten order of :func:`encode_pixels`."""
     kk, n = xk.shape[0], xk.shape[1]
