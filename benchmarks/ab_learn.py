@@ -137,14 +137,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    # as `python -m gtajax.train` runs: huge pages and one XLA host device per core, set at start-up
-    env = dict(os.environ)
-    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    n = os.cpu_count() or 1
-    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
-    env["GTAJAX_COMPILE_CACHE"] = "0"  # every variant really compiles
-    if os.environ.get("GTAJAX_NO_REEXEC") != "1":
-        env["GTAJAX_NO_REEXEC"] = "1"
-        os.execve(sys.executable, [sys.executable, "-m", "benchmarks.ab_learn", *sys.argv[1:]], env)
+    from gtajax.cli import reexec_with_hugepages
+
+    reexec_with_hugepages(0)  # as `python -m gtajax.train` runs: huge pages, one XLA host device per core
     sys.exit(main())

@@ -49,7 +49,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent
 REPO = ROOT.parent
 DEFAULT_OUT = ROOT / "results" / "env.json"
-HUGETLB = "glibc.malloc.hugetlb=1"
 
 FULL = dict(
     split="both_seen",
@@ -393,24 +392,12 @@ def main(argv=None) -> int:
     return 0
 
 
-def _devices_arg(argv) -> int:
-    for i, a in enumerate(argv):
-        if a == "--devices" and i + 1 < len(argv):
-            return int(argv[i + 1])
-        if a.startswith("--devices="):
-            return int(a.split("=", 1)[1])
-    return 0
-
-
 if __name__ == "__main__":
-    # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core
-    # (--devices), both read when the process starts, hence the re-exec
-    env = dict(os.environ)
-    if HUGETLB not in env.get("GLIBC_TUNABLES", ""):
-        env["GLIBC_TUNABLES"] = (env["GLIBC_TUNABLES"] + ":" + HUGETLB) if env.get("GLIBC_TUNABLES") else HUGETLB
-    n = _devices_arg(sys.argv[1:]) or os.cpu_count() or 1
-    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
-    if env != dict(os.environ):
-        os.execve(sys.executable, [sys.executable] + sys.argv, env)
+    if str(REPO) not in sys.path:  # run as a script: `benchmarks.*` must import
+        sys.path.insert(0, str(REPO))
+    from benchmarks.common import devices_arg
+    from gtajax.cli import reexec_with_hugepages
+
+    # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (--devices)
+    reexec_with_hugepages(devices_arg(sys.argv[1:]))
     sys.exit(main())

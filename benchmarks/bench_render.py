@@ -366,19 +366,13 @@ def print_table(result: dict) -> None:
     print(f"peak RSS {result['peak_rss_mb']:.0f} MB, wall {result['wall_seconds']:.0f} s")
 
 
-def reexec(argv) -> None:
-    """Run as ``python -m gtajax.train`` runs: huge-page malloc and one XLA host device per core
-    (``--devices``), set before XLA starts, i.e. by re-executing this script once."""
-    if os.environ.get("GTAJAX_NO_REEXEC") == "1" or "--variant-child" in argv:
-        return
-    n = next((int(argv[i + 1]) for i, a in enumerate(argv[:-1]) if a == "--devices"), 0) or os.cpu_count() or 1
-    env = dict(os.environ, GTAJAX_NO_REEXEC="1")
-    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
-    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
-
-
 if __name__ == "__main__":
-    reexec(sys.argv[1:])
+    if "--variant-child" not in sys.argv:  # the env-variant children run with the env they are given
+        if str(ROOT.parent) not in sys.path:  # run as a script: `benchmarks.*` must import
+            sys.path.insert(0, str(ROOT.parent))
+        from benchmarks.common import devices_arg
+        from gtajax.cli import reexec_with_hugepages
+
+        # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (--devices)
+        reexec_with_hugepages(devices_arg(sys.argv[1:]))
     sys.exit(main())

@@ -63,25 +63,6 @@ def parse(argv):
     return ap.parse_args(argv)
 
 
-def _with_devices(env: dict, n: int) -> dict:
-    if n > 1 and "device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
-    return env
-
-
-def reexec(args, argv):
-    n = args.devices or os.cpu_count() or 1
-    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
-        # no re-exec (no huge pages), but the device count still applies: XLA reads XLA_FLAGS when
-        # the backend starts, which has not happened yet in this process
-        if "jax" not in sys.modules:
-            _with_devices(os.environ, n)
-        return
-    env = _with_devices(dict(os.environ, GTAJAX_NO_REEXEC="1"), n)
-    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
-
-
 def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -308,6 +289,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    _args = parse(sys.argv[1:])
-    reexec(_args, sys.argv[1:])
+    from gtajax.cli import reexec_with_hugepages
+
+    reexec_with_hugepages(parse(sys.argv[1:]).devices)  # as python -m gtajax.train runs
     sys.exit(main())

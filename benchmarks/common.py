@@ -21,6 +21,17 @@ def ensure_hugepages() -> None:
     reexec_with_hugepages()
 
 
+def devices_arg(argv) -> int:
+    """``--devices N`` (or ``--devices=N``) of a benchmark's command line, read before its parser
+    runs (the device count must be set before XLA starts); 0 when absent = one per core."""
+    for i, a in enumerate(argv):
+        if a == "--devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--devices="):
+            return int(a.split("=", 1)[1])
+    return 0
+
+
 def timeit(fn, repeats: int = 5) -> float:
     """Median wall seconds of ``fn()`` (which must block until its result is ready)."""
     times = []

@@ -59,18 +59,39 @@ def run_cli(doc: str, defaults: dict[str, object], argv: list[str] | None, body,
     return 0 if rc is None else int(rc)
 
 
-def reexec_with_hugepages() -> None:
-    """Restart this process once with glibc's huge-page malloc.
+def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> None:
+    """Restart this process once with glibc's huge-page malloc and ``devices`` XLA host devices
+    (0 = one per core; 1 = the default single device): how ``python -m gtajax.train`` and the
+    benchmarks run.
 
     Fresh large buffers fault in 2 MB pages instead of 4 KB ones (PERFORMANCE_NOTES.md: 1.7× on
-    rendering here).  The variable must be set before the process starts, hence the re-exec with
-    the original command line; ``GTAJAX_NO_REEXEC=1`` opts out (tests set it).
+    rendering here), and a batch split over one device per core uses both cores. Both settings
+    are read when the process starts, hence the re-exec, of ``argv`` (default: the original
+    command line). ``GTAJAX_NO_REEXEC=1`` opts out (tests set it); the device count then still
+    applies if jax has not been imported yet. A ``GLIBC_TUNABLES`` or device count the user set
+    is kept.
     """
     import os
 
-    if os.environ.get("GLIBC_TUNABLES") is None and os.environ.get("GTAJAX_NO_REEXEC") != "1":
-        env = dict(os.environ, GLIBC_TUNABLES="glibc.malloc.hugetlb=1")
-        os.execve(sys.executable, list(sys.orig_argv), env)
+    n = devices or os.cpu_count() or 1
+    flag = f"--xla_force_host_platform_device_count={n}" if n > 1 else None
+    env = dict(os.environ)
+    changed = False
+    if flag and "xla_force_host_platform_device_count" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flag).strip()
+        changed = True
+    if "GLIBC_TUNABLES" not in env:
+        env["GLIBC_TUNABLES"] = "glibc.malloc.hugetlb=1"
+        changed = True
+    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
+        if "jax" not in sys.modules and flag:
+            os.environ["XLA_FLAGS"] = env["XLA_FLAGS"]
+        return
+    if changed:
+        env["GTAJAX_NO_REEXEC"] = "1"  # exactly once
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execve(sys.executable, list(sys.orig_argv) if argv is None else list(argv), env)
 
 
 def git_commit() -> str:

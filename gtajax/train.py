@@ -35,7 +35,7 @@ import signal
 import sys
 import time
 
-from gtajax.cli import UserError  # one user-error type for every command
+from gtajax.cli import UserError, reexec_with_hugepages  # one user-error type for every command
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -55,37 +55,19 @@ def _argv_value(argv, key):
     return None
 
 
-def _cpu_device_flag(argv) -> str | None:
+def _cpu_devices(argv) -> int:
+    """The ``cpu_devices`` of the command line (0 = one per core; unparsable: 1, the config
+    parser reports it)."""
     v = _argv_value(argv, "cpu_devices")
     try:
-        n = int(v) if v is not None else 0
+        return int(v) if v is not None else 0
     except ValueError:
-        return None  # reported by the config parser
-    if n == 0:
-        n = os.cpu_count() or 1
-    return f"--xla_force_host_platform_device_count={n}" if n > 1 else None
+        return 1
 
 
 def _setup_process(argv) -> None:
     """Re-exec with huge pages and the host device count (see the module docstring)."""
-    env = dict(os.environ)
-    changed = False
-    flag = _cpu_device_flag(argv)
-    if flag and "xla_force_host_platform_device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flag).strip()
-        changed = True
-    if "GLIBC_TUNABLES" not in env:
-        env["GLIBC_TUNABLES"] = "glibc.malloc.hugetlb=1"
-        changed = True
-    if os.environ.get("GTAJAX_NO_REEXEC") == "1":
-        if "jax" not in sys.modules and flag:
-            os.environ["XLA_FLAGS"] = env["XLA_FLAGS"]
-        return
-    if changed:
-        env["GTAJAX_NO_REEXEC"] = "1"  # exactly once
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.execve(sys.executable, [sys.executable, "-m", "gtajax.train", *argv], env)
+    reexec_with_hugepages(_cpu_devices(argv), [sys.executable, "-m", "gtajax.train", *argv])
 
 
 # ----------------------------------------------------------------------------- config

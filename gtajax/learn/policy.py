@@ -233,14 +233,24 @@ def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
     """
     n = pixels.shape[0]
     k0 = cfg.encoder_patches[0]
-    kk = k0 * k0
-    p0 = enc["conv0"]
-    c0 = p0["b"].shape[0]
     pixels = jnp.asarray(pixels, jnp.uint32)
     if pixels.ndim == 4:  # already in patch order (see patch_pixels)
         x = pixels
     else:
         x = space_to_depth(pixels[..., None], k0)  # [N, h, w, kk]
+    gate = None if mask_gate is None else jnp.asarray(mask_gate, jnp.bool_)[:, None, None, None]
+    chans, w, bias = _first_layer_terms(enc["conv0"], cfg, x, gate)
+    h = relu(jnp.concatenate(chans, axis=-1) @ w + bias)
+    return _encoder_tail(enc, cfg, h, n)
+
+
+def _first_layer_terms(p0, cfg: PolicyConfig, x, gate):
+    """The first layer's operands from packed pixels ``x`` (uint32, one patch position per
+    element, any layout): the decoded channels (R, G, B, depth[, mask]; each shaped like ``x``),
+    their weight blocks stacked ``[channels*k*k, c0]`` (rows (channel, dy, dx)) and the bias, with
+    RGB's ``/255`` and ``-0.5`` folded in. ``gate``: ``mask_gate`` broadcastable to ``x``."""
+    kk = cfg.encoder_patches[0] ** 2
+    c0 = p0["b"].shape[0]
     r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
     chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
              ((b << 3) | (b >> 2)).astype(F32),
@@ -248,14 +258,12 @@ def encode_pixels(enc, cfg: PolicyConfig, pixels, mask_gate=None):
     w_rgb = p0["w_rgb"].reshape(kk, 3, c0) * (1.0 / 255.0)
     ws = [w_rgb[:, 0], w_rgb[:, 1], w_rgb[:, 2], p0["w_depth"]]
     if cfg.use_mask:
-        if mask_gate is None:
+        if gate is None:
             raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
-        gate = jnp.asarray(mask_gate, jnp.bool_)[:, None, None, None]
         chans.append(((x >> 31) == 1).__and__(gate).astype(F32))
         ws.append(p0["w_mask"])
     bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
-    h = relu(jnp.concatenate(chans, axis=-1) @ jnp.concatenate(ws, axis=0) + bias)
-    return _encoder_tail(enc, cfg, h, n)
+    return chans, jnp.concatenate(ws, axis=0), bias
 
 
 def patch_pixels(pixels, k: int):
@@ -294,26 +302,13 @@ def encode_pixels_kmajor(enc, cfg: PolicyConfig, xk, mask_gate=None):
     k0 = cfg.encoder_patches[0]
     if kk != k0 * k0:
         raise ValueError(f"encode_pixels_kmajor: {kk} patch rows, the first layer's patch is {k0}x{k0}")
-    p0 = enc["conv0"]
-    c0 = p0["b"].shape[0]
     x = jnp.asarray(xk, jnp.uint32)
     gh, gw = x.shape[2], x.shape[3]
-    r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
-    chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
-             ((b << 3) | (b >> 2)).astype(F32),
-             normalise_depth(((x >> 16) & 32767).astype(F32) * (1.0 / 1000.0))]
-    w_rgb = p0["w_rgb"].reshape(kk, 3, c0) * (1.0 / 255.0)
-    ws = [w_rgb[:, 0], w_rgb[:, 1], w_rgb[:, 2], p0["w_depth"]]
-    if cfg.use_mask:
-        if mask_gate is None:
-            raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
-        gate = jnp.asarray(mask_gate, jnp.bool_)[None, :, None, None]
-        chans.append(((x >> 31) == 1).__and__(gate).astype(F32))
-        ws.append(p0["w_mask"])
-    bias = p0["b"] - 0.5 * jnp.sum(p0["w_rgb"], axis=0)
+    gate = None if mask_gate is None else jnp.asarray(mask_gate, jnp.bool_)[None, :, None, None]
+    chans, w, bias = _first_layer_terms(enc["conv0"], cfg, x, gate)
     xs = jnp.concatenate(chans, axis=0).reshape(len(chans) * kk, n * gh * gw)  # rows (channel, dy, dx)
-    h = relu(jnp.concatenate(ws, axis=0).T @ xs + bias[:, None])  # [c0, N*gh*gw]
-    c = c0
+    h = relu(w.T @ xs + bias[:, None])  # [c0, N*gh*gw]
+    c = bias.shape[0]
     for i, k in enumerate(cfg.encoder_patches[1:], start=1):
         p = enc[f"conv{i}"]
         h = h.reshape(c, n, gh // k, k, gw // k, k).transpose(3, 5, 0, 1, 2, 4)  # rows (dy, dx, c)
