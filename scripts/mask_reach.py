@@ -28,8 +28,8 @@ def masks(pose, slot_idx):
     rgbc, depth = static_cached(sc.cache_rgbc, sc.cache_depth, pose, res)
     cam, yaw, pitch = cams[pose // 16], (pose // 4) % 4, pose % 4
     pl = Placement(slot_idx, jnp.zeros(7, jnp.int32))
-    _, depth, hit, owner = compose_objects(tab, rgbc, depth, cam, yaw, pitch, slots, pl)
-    return hit, jax.vmap(lambda o: target_mask(tab, depth, owner, cam, yaw, pitch, slots, pl, o).any())(jnp.arange(7))
+    rgbc, depth, hit, _ = compose_objects(tab, rgbc, depth, cam, yaw, pitch, slots, pl)
+    return hit, jax.vmap(lambda o: target_mask(tab, rgbc, depth, cam, yaw, pitch, slots, pl, o).any())(jnp.arange(7))
 
 
 rng = np.random.default_rng(0)

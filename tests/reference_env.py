@@ -70,9 +70,9 @@ POSITIONS = ("top-left", "top", "top-right", "left", "middle", "right", "bottom-
 def _render_pose(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, slot_idx, colour, resolution):
     rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
     pl = Placement(slot_idx, colour)
-    rgbc, depth, _, owner = compose_objects(ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, pl)
+    rgbc, depth, _, _ = compose_objects(ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, pl)
     # the object mask per category (pixel-centre hits + a sub-pixel object's centre pixel)
-    masks = jax.vmap(lambda t: target_mask(ray_tables(resolution), depth, owner, cam, yaw, pitch, slots, pl, t))(
+    masks = jax.vmap(lambda t: target_mask(ray_tables(resolution), rgbc, depth, cam, yaw, pitch, slots, pl, t))(
         jnp.arange(objects_lib.NUM_CATEGORIES))
     return rgbc, depth, masks
 

@@ -404,3 +404,53 @@ def test_fenced_is_the_function_and_a_boundary():
     np.testing.assert_array_equal(np.asarray(fenced(f)(x[1], table)[0]), np.asarray(f(x[1], table)[0]))
     hlo = jax.jit(jax.vmap(fenced(f), in_axes=(0, None))).lower(x, table).as_text()
     assert "case" in hlo or "conditional" in hlo
+
+
+def test_box_holding_the_camera_or_behind_it_draws_nothing(synthetic_scene_32):
+    """The compositor drops the per-pixel ``near > 0`` test (the column's near is clamped at 0 and
+    a box holding the camera is hidden): a box around the camera, one touching it, and one behind
+    it leave the frame as the static scene, while the same box ahead is drawn with the
+    reference's depth."""
+    s = synthetic_scene_32
+    cell = s.kitchen.start_cell
+    cam = s.cams[cell].astype(np.float64)
+    pose = s.pose_index(cell, 0, 1)  # yaw 0 looks along +z
+    rgbc0, depth0 = static_cached(s.cache_rgbc, s.cache_depth, pose, 32)
+    compose = jax.jit(lambda *a: compose_objects(ray_tables(32), *a))
+    pl = _placement(np.arange(objects.NUM_CATEGORIES))
+    far_away = cam - np.array([0.0, 0.0, 5.0])  # the other boxes well behind the camera
+    half = objects.SIZES[0] / 2
+    for where, centre in (("around the camera", cam), ("touching the camera", cam + [0.0, 0.0, half[2]]),
+                          ("behind the camera", cam - [0.0, 0.0, 0.3]), ("ahead", cam + [0.0, 0.0, 0.6])):
+        pts = np.repeat(far_away[None], objects.NUM_CATEGORIES, 0)
+        pts[0] = centre - np.array([0.0, half[1], 0.0])  # slots are box bottoms
+        rgbc, depth, hit, _ = compose(rgbc0, depth0, jnp.asarray(cam, jnp.float32), jnp.int32(0), jnp.int32(1),
+                                      jnp.asarray(pts, jnp.float32), pl)
+        changed = (np.asarray(rgbc) != np.asarray(rgbc0)) | (np.asarray(depth) != np.asarray(depth0))
+        if where == "ahead":
+            lo, hi = ref.object_boxes(pts, np.arange(objects.NUM_CATEGORIES))
+            r = ref.render_frame(s.kitchen, cam, 0, 1, 32, lo, hi)
+            ok = ~r["ambiguous"] & (r["owner"] == 0)
+            assert ok.sum() >= 8 and bool(np.asarray(hit)[0])
+            assert np.abs(np.asarray(depth) - r["depth"])[ok].max() <= DEPTH_TOL
+        else:
+            assert not changed.any(), f"a box {where} changed {int(changed.sum())} pixels"
+
+
+def test_blend_is_the_rounded_float_blend():
+    """objects._blend (two channels per integer product, weight in 1/256) against the float
+    formula a + w·(b − a) per channel: within one level, exact at w = 0 and w = 1, class kept."""
+    from gtajax.render.objects import _blend
+
+    rng = np.random.default_rng(7)
+    a = rng.integers(0, 2**32, 4096, dtype=np.uint64).astype(np.uint32)
+    b = rng.integers(0, 2**32, 4096, dtype=np.uint64).astype(np.uint32)
+    w = rng.random(4096).astype(np.float32)
+    w[:16], w[16:32] = 0.0, 1.0
+    got = np.asarray(_blend(jnp.asarray(a), jnp.asarray(b), jnp.asarray(w)))
+    for s in (0, 8, 16):
+        ca, cb, cg = (a >> s) & 255, (b >> s) & 255, (got >> s) & 255
+        want = ca + w.astype(np.float64) * (cb.astype(np.float64) - ca)
+        assert np.abs(cg - want).max() <= 0.5 + 1 / 256 * 255 / 2 + 1e-6
+        assert (cg[:16] == ca[:16]).all() and (cg[16:32] == cb[16:32]).all()
+    assert ((got >> 24) == (a >> 24)).all()

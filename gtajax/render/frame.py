@@ -49,12 +49,14 @@ def compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement: Plac
     return compose(tables, rgbc, depth, cam, yaw, pitch, lo, hi, rgb, cls, visible=shown)
 
 
-def target_mask(tables, depth, owner, cam, yaw, pitch, slots, placement: Placement, target):
-    """bool [H, W]: the pixels showing object ``target`` — its pixel-centre hits (``owner`` from
-    :func:`compose_objects`) plus, when it is narrower than 2.5 px, the pixel holding its projected
-    centre unless something nearer covers it (what the teacher's mask and success are made of)."""
+def target_mask(tables, rgbc, depth, cam, yaw, pitch, slots, placement: Placement, target):
+    """bool [H, W]: the pixels showing object ``target`` — its pixel-centre hits (its class in the
+    composed ``rgbc``: each category is placed once, and no static voxel has an object class)
+    plus, when it is narrower than 2.5 px, the pixel holding its projected centre unless something
+    nearer covers it (what the teacher's mask and success are made of)."""
     lo, hi = object_boxes(slots, placement)
-    return (owner == target) | subpixel_label(tables, depth, cam, yaw, pitch, lo[target], hi[target])
+    own = (rgbc >> 24).astype(jnp.int32) == jnp.asarray(objects.OBJECT_CLASS_IDS)[target]
+    return own | subpixel_label(tables, depth, cam, yaw, pitch, lo[target], hi[target])
 
 
 def static_direct(static, cam, yaw, pitch, resolution: int):
@@ -83,8 +85,8 @@ def packed_view(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, placement
     def body(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target):
         tables = ray_tables(resolution)
         rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
-        rgbc, depth, _, owner = compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement)
-        mask = target_mask(tables, depth, owner, cam, yaw, pitch, slots, placement, target)
+        rgbc, depth, _, _ = compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement)
+        mask = target_mask(tables, rgbc, depth, cam, yaw, pitch, slots, placement, target)
         px = pack_frame(rgbc, depth, mask)
         return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
 

@@ -79,9 +79,13 @@ def object_scalars(tables: RayTables, cam, yaw, pitch, lo, hi, rgb, cls, visible
     box = _camera_box(tables, cam, yaw, lo, hi)
     u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.cos(th), jnp.sin(th))
     y_lo, y_hi = box[4], box[5]
+    # a box holding the camera (closed: its surface too) shows nothing from inside; hiding it
+    # lets the pixel pass drop its near > 0 test (see _lines_body)
+    shown = ~((box[0] <= 0) & (box[1] >= 0) & (box[2] <= 0) & (box[3] >= 0) & (y_lo <= 0) & (y_hi >= 0))
     if visible is not None:
-        small = small & visible
-        y_lo, y_hi = jnp.where(visible, y_lo, _HIDDEN_Y), jnp.where(visible, y_hi, _HIDDEN_Y)
+        shown = shown & visible
+    small = small & shown
+    y_lo, y_hi = jnp.where(shown, y_lo, _HIDDEN_Y), jnp.where(shown, y_hi, _HIDDEN_Y)
     ax_r = jnp.asarray(camera.RIGHT_AXIS)[yaw]
     pos_r = (jnp.asarray(camera.RIGHT_SIGN)[yaw] > 0).astype(jnp.int32)
     ax_f = jnp.asarray(camera.FORWARD_AXIS)[yaw]
@@ -110,34 +114,50 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
     Everything that depends on the column alone or the row alone (each box's column and row slab
     intervals, the face colour each would give, the anti-aliasing coverage) is computed once per
     line into fenced [O, n] buffers (:func:`_lines`); a pixel then only combines its
-    column's and its row's values: about half the operations of doing it all per pixel.
+    column's and its row's values: 14 operations per box and pixel.  Two of them are saved by
+    the lines and scalars: the column's near parameter is clamped at 0 (a box behind the camera
+    then has ``near > far``) and a box holding the camera is hidden, so no ``near > 0`` test; the
+    pixel's owner is not tracked, since each box has its own class (:func:`owner_of`).
 
-    Returns (rgbc, depth, owner [H, W]: the box index each pixel centre shows, −1: none)."""
+    Anti-aliasing keeps, per pixel, the strongest small-box coverage and that box's nearest
+    depth, and blends it at the end only where nothing nearer covers the pixel centre.
+
+    Returns (rgbc, depth)."""
     n = tables.resolution
     ln = _lines(tables, pitch, sc)
-    owner = jnp.full((n, n), -1, jnp.int32)
     # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
     aa_w = jnp.zeros((n, n), jnp.float32)
+    aa_z = jnp.full((n, n), jnp.inf, jnp.float32)
     aa_px = rgbc
     for o in range(sc.shape[1]):
         c = lambda k: ln[k][o][None, :]  # noqa: E731  (a column line, broadcast down the rows)
         r = lambda k: ln[k][o][:, None]  # noqa: E731
         cn, rn = c(_CN), r(_RN)
         near = jnp.maximum(cn, rn)
-        hit = (near <= jnp.minimum(c(_CF), r(_RF))) & (near > 0) & (near < depth)
+        hit = (near <= jnp.minimum(c(_CF), r(_RF))) & (near < depth)
         # face shading: the lateral face when the column slab is entered last, else the row's face
         px = jnp.where(cn > rn, ln[_CPX][o][None, :], ln[_RPX][o][:, None])
         if antialias:
-            w = jnp.where(sc[Z_MIN, o] < depth, r(_RCOV) * c(_CCOV), 0.0)
+            w = r(_RCOV) * c(_CCOV)
             better = w > aa_w
-            aa_w = jnp.where(hit, 0.0, jnp.where(better, w, aa_w))
+            aa_w = jnp.maximum(w, aa_w)
             aa_px = jnp.where(better, px, aa_px)
+            aa_z = jnp.where(better, sc[Z_MIN, o], aa_z)
         rgbc = jnp.where(hit, px, rgbc)
         depth = jnp.where(hit, near, depth)
-        owner = jnp.where(hit, o, owner)
     if antialias:
-        rgbc = _blend(rgbc, aa_px, aa_w)
-    return rgbc, depth, owner
+        rgbc = _blend(rgbc, aa_px, jnp.where(aa_z < depth, aa_w, 0.0))
+    return rgbc, depth
+
+
+def owner_of(rgbc, cls):
+    """int32 [H, W]: the index of the box each pixel centre shows (−1: none), read from the
+    pixel's class, ``cls`` [O] being distinct object classes (never a static class)."""
+    pc = (rgbc >> 24).astype(jnp.int32)
+    owner = jnp.full(pc.shape, -1, jnp.int32)
+    for o in range(cls.shape[0]):
+        owner = jnp.where(pc == cls[o], o, owner)
+    return owner
 
 
 # rows of _lines' buffer: column lines (slab interval, lateral-face colour, coverage), row lines
@@ -171,7 +191,9 @@ def _lines_body(tables, pitch, sc):
     r_px = jnp.where(vn >= fn, jnp.where(up_pos, b(VERT_POS), b(VERT_NEG)), jnp.where(fw_pos, b(FWD_POS), b(FWD_NEG)))
     c_cov = jnp.clip(jnp.minimum(s(U1), idx + 1) - jnp.maximum(s(U0), idx), 0.0, 1.0)
     r_cov = jnp.clip(jnp.minimum(s(V1), idx + 1) - jnp.maximum(s(V0), idx), 0.0, 1.0) * s(SMALL)
-    rows = [cn, cf, c_px, c_cov, jnp.maximum(fn, vn), jnp.minimum(ff, vf), r_px, r_cov]
+    # cn ≥ 0: with the camera never inside a shown box (object_scalars), near ≤ 0 only for a box
+    # behind the camera, whose far < 0 then fails near ≤ far — the pixel pass needs no near > 0 test
+    rows = [jnp.maximum(cn, 0.0), cf, c_px, c_cov, jnp.maximum(fn, vn), jnp.minimum(ff, vf), r_px, r_cov]
     return tuple(jnp.broadcast_to(x, cn.shape) for x in rows)
 
 
@@ -198,7 +220,8 @@ def compose(
     Args:
       rgbc: uint32 [H, W] packed colour+class of the static scene; depth: float32 [H, W].
       cam: float32 [3] camera position (local metres); yaw, pitch: int32 indices.
-      lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O].
+      lo, hi: float32 [O, 3] object boxes; rgb: int32/uint8 [O, 3]; cls: int32 [O], distinct
+        object classes (the owner is read back from them).
       visible: optional bool [O]; hidden objects are skipped.
     Returns:
       (rgbc, depth, hit_any [O], owner [H, W]) — the composed frame; per object, whether any
@@ -206,7 +229,8 @@ def compose(
       the object its centre shows (−1: none).
     """
     sc = object_scalars(tables, cam, yaw, pitch, lo, hi, rgb, cls, visible)
-    rgbc, depth, owner = compose_scalars(tables, rgbc, depth, pitch, sc, antialias=antialias)
+    rgbc, depth = compose_scalars(tables, rgbc, depth, pitch, sc, antialias=antialias)
+    owner = owner_of(rgbc, jnp.asarray(cls))  # unused outputs cost nothing under jit
     hit_any = jnp.any(owner[None, :, :] == jnp.arange(lo.shape[0])[:, None, None], axis=(1, 2))
     return rgbc, depth, hit_any, owner
 
@@ -262,10 +286,12 @@ def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
 
 
 def _blend(rgbc, px, w):
-    """rgbc + w·(px − rgbc) per colour channel, class kept."""
-    out = rgbc & jnp.uint32(0xFF000000)
-    for s in (0, 8, 16):
-        a = ((rgbc >> s) & 255).astype(jnp.float32)
-        b = ((px >> s) & 255).astype(jnp.float32)
-        out = out | (jnp.floor(a + w * (b - a) + 0.5).astype(jnp.uint32) << s)
-    return out
+    """rgbc + w·(px − rgbc) per colour channel (w quantised to 1/256, rounded to nearest), class
+    kept.  Integer arithmetic on two channels at once (red and blue share a word: 8-bit values
+    times at most 256 stay inside their 16-bit lanes), half the operations of a per-channel blend."""
+    w8 = jnp.floor(w * 256.0 + 0.5).astype(jnp.uint32)  # 0 … 256
+    v8 = jnp.uint32(256) - w8
+    rb_mask, g_mask = jnp.uint32(0x00FF00FF), jnp.uint32(0x0000FF00)
+    rb = (((rgbc & rb_mask) * v8 + (px & rb_mask) * w8 + jnp.uint32(0x00800080)) >> 8) & rb_mask
+    g = (((rgbc & g_mask) * v8 + (px & g_mask) * w8 + jnp.uint32(0x00008000)) >> 8) & g_mask
+    return (rgbc & jnp.uint32(0xFF000000)) | rb | g
