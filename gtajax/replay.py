@@ -391,7 +391,7 @@ def start_episode(env, params, key):
         h = _host(state)
         f = render(env.scenes[0], int(h.cell), int(h.yaw), int(h.pitch), h.placement)
         return obs, state, f.classes.astype(np.uint8)
-    shapes = jax.eval_shape(env._fresh, key, params)
+    shapes = jax.eval_shape(env.reset, key, params)[1]
     blank = jax.tree.map(lambda x: np.zeros((1, *x.shape), x.dtype), shapes)
     blank = blank._replace(t=np.full((1,), env.config.max_steps - 1, np.int32))
     obs, state, _, done, info = env.step_batch(key[None], blank, jnp.full((1,), _NOOP, jnp.int32), params)

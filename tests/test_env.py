@@ -27,6 +27,7 @@ from conftest import ENV_KITCHENS, ENV_TEACHER
 from gtajax import uncertainty as unc
 from gtajax.env import feedback as fb
 from gtajax.env import language
+from gtajax.env.core import observation_key
 from gtajax.world import objects
 from reference_env import ASK, LOOK_DOWN, LOOK_UP, MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STOP, YAW_STEP, ReferenceEnv
 
@@ -496,7 +497,7 @@ def test_feedback_modes_case_by_case(mode, env_factory, env_params, env_scenes, 
         elif mode == "binary":
             assert obs["feedback"][i] == ((1.0 if in_view else 0.0) if answered else -1.0), i
         elif mode == "noisy":
-            k_obs = jax.random.split(keys[i])[1]  # the step's observation key
+            k_obs = observation_key(keys[i])  # the step's observation key
             want = np.asarray(fb.perturb_mask(k_obs, jnp.asarray(tm)))
             assert (noisy_bit[i] == want).all(), i
             if answered and in_view:
@@ -679,7 +680,7 @@ def _compare(ref, rs, i, a, res, o, sn, r, d, info, mode, keys, offsets, t, erro
 
     s = rs[i]
     k = s.kitchen
-    ro, rr, rterm, rtrunc, ri = ref.step(s, a, noise_key=jax.random.split(keys[i])[1])
+    ro, rr, rterm, rtrunc, ri = ref.step(s, a, noise_key=observation_key(keys[i]))
     res["teachers"].add(bool(s.teacher))
     res["asks"] += int(ri["asked"])
     res["answered"] += int(ri["kind"] == "ask")

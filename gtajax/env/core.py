@@ -40,7 +40,7 @@ from gtajax.render import camera, packed
 from gtajax.render.frame import packed_view
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.world import objects
-from gtajax.world.placement import Placement, object_centres, sample_placement
+from gtajax.world.placement import PLACEMENT_UNIFORMS, Placement, object_centres, placement_from_uniforms
 from gtajax.world.spec import CELL
 
 MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, LOOK_UP, LOOK_DOWN, STOP, ASK = range(7)
@@ -125,6 +125,41 @@ class EnvState(NamedTuple):
     stats: EpisodeStats
 
 
+FRESH_UNIFORMS = 3 + PLACEMENT_UNIFORMS  # kitchen, target, teacher flag, placement
+
+
+def _draw(key):
+    """A step's randomness from one threefry call: FRESH_UNIFORMS uniforms for the optimistic
+    reset and a key for the observation (the noisy teacher).  On CPU each threefry call is an XLA
+    while loop of 5 rounds, and the step used to make a dozen of them (split, randint, uniform):
+    each a separate loop of small kernels over the batch; one call costs one loop."""
+    bits = jax.random.bits(key, (FRESH_UNIFORMS + 2,), jnp.uint32)
+    # the standard bits → [0, 1) float conversion: 23 mantissa bits under exponent 0
+    one = jax.lax.bitcast_convert_type((bits[:FRESH_UNIFORMS] >> 9) | jnp.uint32(0x3F800000), jnp.float32)
+    return one - 1.0, bits[FRESH_UNIFORMS:]  # a raw uint32[2] key, as jax.random.PRNGKey makes
+
+
+def observation_key(key):
+    """The key a ``step`` (or ``reset``) with ``key`` hands its observation (the noisy teacher's
+    perturbation draws from it): for tests and tools that replay a step's noise."""
+    return _draw(key)[1]
+
+
+def _dynamics(a, cell, yaw, pitch, moves):
+    """(cell, yaw, pitch, pose) after action ``a`` (DESIGN.md §1): MoveAhead follows the cell's
+    precomputed move for its yaw (itself where blocked), turns are 90°, the pitch is clamped."""
+    new_cell = jnp.where(a == MOVE_AHEAD, moves[cell, yaw], cell)
+    new_yaw = jnp.where(a == ROTATE_LEFT, (yaw + 3) % 4, jnp.where(a == ROTATE_RIGHT, (yaw + 1) % 4, yaw))
+    new_pitch = jnp.clip(pitch - (a == LOOK_UP) + (a == LOOK_DOWN), 0, camera.NUM_PITCHES - 1)
+    pose = (new_cell * camera.NUM_YAWS + new_yaw) * camera.NUM_PITCHES + new_pitch
+    return new_cell, new_yaw, new_pitch, pose
+
+
+def _index(u, n):
+    """A uniform index in [0, n) from a uniform u in [0, 1)."""
+    return jnp.minimum(jnp.floor(u * n).astype(jnp.int32), n - 1)
+
+
 def _zeros_stats() -> EpisodeStats:
     z = jnp.float32(0.0)
     i = jnp.int32(0)
@@ -180,15 +215,14 @@ class ObjectNavEnv:
         return self._scenes
 
     # ---------------------------------------------------------------- episodes
-    def _fresh(self, key, params: EnvParams) -> EnvState:
-        """A new episode's state (no render)."""
+    def _fresh(self, u, params: EnvParams) -> EnvState:
+        """A new episode's state (no render) from ``u``, FRESH_UNIFORMS uniforms in [0, 1)."""
         b = params.bank
-        kk, kc, kt, kp = jax.random.split(key, 4)
-        kitchen = params.kitchens[jax.random.randint(kk, (), 0, params.kitchens.shape[0])]
-        target = params.categories[jax.random.randint(kc, (), 0, params.categories.shape[0])]
-        teacher = jax.random.uniform(kt) < params.teacher
+        kitchen = params.kitchens[_index(u[0], params.kitchens.shape[0])]
+        target = params.categories[_index(u[1], params.categories.shape[0])]
+        teacher = u[2] < params.teacher
+        placement = placement_from_uniforms(u[3:3 + PLACEMENT_UNIFORMS], b.num_slots[kitchen])
         mask = b.slot_mask[kitchen]
-        placement = sample_placement(kp, b.num_slots[kitchen])
         phi = unc.initial_map(mask)
         return EnvState(
             kitchen=kitchen,
@@ -262,25 +296,23 @@ class ObjectNavEnv:
         return obs
 
     def reset(self, key, params: EnvParams):
-        k1, k2 = jax.random.split(key)
-        state = self._fresh(k1, params)
+        u, k_obs = _draw(key)
+        state = self._fresh(u, params)
         px, _ = self._frame(state, params)
         state = state._replace(target_visible=jnp.any(packed.unpack_mask(px)))
-        return self._observe(k2, state, params, px, jnp.bool_(False)), state
+        return self._observe(k_obs, state, params, px, jnp.bool_(False)), state
 
     def step(self, key, state: EnvState, action, params: EnvParams, autoreset: bool = True):
         cfg = self.config
         b = params.bank
-        k_reset, k_obs = jax.random.split(key)
+        u_reset, k_obs = _draw(key)
         action = jnp.asarray(action, jnp.int32)
         invalid = (action < 0) | (action >= self.num_actions)
         a = jnp.where(invalid, -1, action)
 
         # --- dynamics (DESIGN.md §1)
-        new_cell = jnp.where(a == MOVE_AHEAD, b.moves[state.cell, state.yaw], state.cell)
+        new_cell, yaw, pitch, pose = _dynamics(a, state.cell, state.yaw, state.pitch, b.moves)
         moved = new_cell != state.cell
-        yaw = jnp.where(a == ROTATE_LEFT, (state.yaw + 3) % 4, jnp.where(a == ROTATE_RIGHT, (state.yaw + 1) % 4, state.yaw))
-        pitch = jnp.clip(state.pitch - (a == LOOK_UP) + (a == LOOK_DOWN), 0, camera.NUM_PITCHES - 1)
 
         # --- success: Stop while the target is visible within 1.0 m (camera to target centre)
         centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
@@ -292,7 +324,6 @@ class ObjectNavEnv:
 
         # --- uncertainty map (DESIGN.md §4) from the view the action lands on.  T is that view's
         # in(view, p̂) — the same slot visibility as v_p — so the map needs no render.
-        pose = (new_cell * camera.NUM_YAWS + yaw) * camera.NUM_PITCHES + pitch
         vis = b.visible[pose]
         slot_pos = b.slots[state.kitchen]
         mask = b.slot_mask[state.kitchen]
@@ -383,7 +414,7 @@ class ObjectNavEnv:
         )
         if autoreset:
             # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
-            fresh = self._fresh(k_reset, params)
+            fresh = self._fresh(u_reset, params)
             new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
             shown = asked_ok & ~done
         else:

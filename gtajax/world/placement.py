@@ -21,16 +21,25 @@ class Placement(NamedTuple):
 
 
 def sample_placement(key: jax.Array, num_slots: jax.Array) -> Placement:
-    """Distinct uniformly random slots among the first ``num_slots`` (≥ 7) and random colours.
+    """Distinct uniformly random slots among the first ``num_slots`` (≥ 7) and random colours,
+    from one draw of 14 uniforms (:func:`placement_from_uniforms`)."""
+    return placement_from_uniforms(jax.random.uniform(key, (PLACEMENT_UNIFORMS,)), num_slots)
+
+
+PLACEMENT_UNIFORMS = 2 * objects.NUM_CATEGORIES  # uniforms a placement consumes: slots, then colours
+
+
+def placement_from_uniforms(u: jax.Array, num_slots: jax.Array) -> Placement:
+    """The placement made from ``u`` (float32 [14] in [0, 1)): ``u[:7]`` choose the slots, ``u[7:]``
+    the palette colours.  The env draws every random number of a fresh episode in one call
+    (``gtajax.env.core``), so it hands the uniforms over rather than a key.
 
     Sequential sampling without replacement: the i-th draw is uniform over the ``n − i`` slots
     not yet taken, decoded by stepping over the taken ones in ascending order — O(7²) scalar
     work instead of a sort over all slots (this runs every step for the optimistic reset).  The
     taken slots are kept in ascending order by insertion, so the step has no sort op at all.
     """
-    k1, k2 = jax.random.split(key)
     m = objects.NUM_CATEGORIES
-    u = jax.random.uniform(k1, (m,))
     n = jnp.asarray(num_slots, jnp.int32)
     ascending = jnp.full((m,), 2**30, jnp.int32)  # the slots taken so far, ascending; 2**30 pads
     drawn = []
@@ -43,7 +52,7 @@ def sample_placement(key: jax.Array, num_slots: jax.Array) -> Placement:
         ascending = jnp.where(ascending < x, ascending, jnp.where(before < x, x, before))
     slot = jnp.concatenate([x[None] for x in drawn])
     sizes = jnp.asarray(objects.PALETTE_SIZES)
-    colour = jnp.floor(jax.random.uniform(k2, (objects.NUM_CATEGORIES,)) * sizes).astype(jnp.int32)
+    colour = jnp.floor(u[m:] * sizes).astype(jnp.int32)
     return Placement(slot, jnp.minimum(colour, sizes - 1))
 
 

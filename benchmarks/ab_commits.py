@@ -1,0 +1,152 @@
+"""A/B of two (or more) commits on the same machine in the same run: env steps/s or frames/s.
+
+The machine is shared and drifts up to 2× within minutes, so a before/after figure is only worth
+a ratio measured side by side.  Each commit is checked out into a temporary ``git worktree`` and
+served by its own worker process (the same interpreter, ``PYTHONPATH`` = that worktree), which
+builds the bench's function from *its* code and compiles it; the workers then take turns, one
+timed call each per round, so slow minutes fall on every commit alike::
+
+    python -m benchmarks.ab_commits commits=fab8e3b,HEAD                 # env steps/s, 1024 envs
+    python -m benchmarks.ab_commits commits=fab8e3b,HEAD what=render batch=4096
+    python -m benchmarks.ab_commits quick=true                           # smoke run (tests)
+
+``what=env``: ``benchmarks.bench_env.rollout_fn`` (random actions, segmentation feedback, Φ map,
+auto-reset; ``steps`` steps per call) on the both_seen kitchens (``kitchens=`` to choose, comma
+separated); ``what=render``: ``benchmarks.bench_render.batched_cached(resolution, "packed")``,
+the hot-path frame, on ``kitchen_01``.  One XLA device per worker, huge-page malloc on.  Writes
+``benchmarks/results/ab_commits.json`` (``out=``) and prints per commit the median and best rate
+and the median of the per-round ratios to the first commit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = REPO / "benchmarks" / "results" / "ab_commits.json"
+DEFAULTS = {"commits": "HEAD~1,HEAD", "what": "env", "batch": 1024, "steps": 64, "resolution": 32, "rounds": 8,
+            "kitchens": "", "quick": False, "out": str(DEFAULT_OUT)}
+QUICK = {"batch": 8, "steps": 4, "resolution": 16, "rounds": 2, "kitchens": "kitchen_06"}
+
+# The worker: builds the timed function from the checkout it runs in, answers "go" with seconds.
+WORKER = r'''
+import json, sys, time
+import jax, numpy as np
+a = json.loads(sys.argv[1])
+if a["what"] == "env":
+    from benchmarks.bench_env import make_env, rollout_fn
+    env = make_env("both_seen", tuple(k for k in a["kitchens"].split(",") if k), a["resolution"])
+    params = env.default_params()
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), a["batch"]), params)
+    fn = rollout_fn(env, a["steps"])
+    call = lambda r: fn(jax.random.PRNGKey(2 + r), states, params)
+    per_call = a["batch"] * a["steps"]
+else:
+    from benchmarks.bench_render import batched_cached, cached_args, random_inputs
+    from gtajax.scene import build_scene
+    scene = build_scene((a["kitchens"].split(",")[0] or "kitchen_01"), a["resolution"])
+    pose, pl = random_inputs(scene, a["batch"])
+    fn, mesh = batched_cached(a["resolution"], "packed")
+    args = cached_args(scene, pose, pl, mesh)
+    call = lambda r: fn(*args)
+    per_call = a["batch"]
+jax.block_until_ready(call(0))
+jax.block_until_ready(call(1))
+print("ready", per_call, flush=True)
+for r, line in enumerate(sys.stdin):
+    t0 = time.perf_counter()
+    jax.block_until_ready(call(r))
+    print(time.perf_counter() - t0, flush=True)
+'''
+
+
+def parse(argv) -> dict:
+    a = dict(DEFAULTS)
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in DEFAULTS:
+            raise SystemExit(f"ab_commits: unknown argument {arg!r}; allowed: {', '.join(f'{k}=' for k in DEFAULTS)}")
+        d = DEFAULTS[key]
+        try:
+            a[key] = value.lower() in ("1", "true", "yes") if isinstance(d, bool) else type(d)(value)
+        except ValueError:
+            raise SystemExit(f"ab_commits: {key}={value!r} is not a {type(d).__name__}") from None
+    if a["what"] not in ("env", "render"):
+        raise SystemExit(f"ab_commits: what={a['what']!r}; allowed: env, render")
+    if a["quick"]:
+        a.update(QUICK)
+    return a
+
+
+def resolve(commit: str) -> str:
+    r = subprocess.run(["git", "rev-parse", "--short", commit], cwd=REPO, capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(f"ab_commits: {commit!r} is not a commit of {REPO}")
+    return r.stdout.strip()
+
+
+def main(argv=None) -> int:
+    a = parse(sys.argv[1:] if argv is None else argv)
+    commits = [resolve(c) for c in a["commits"].split(",") if c]
+    if len(commits) < 2:
+        raise SystemExit("ab_commits: give at least two commits, e.g. commits=HEAD~1,HEAD")
+    env = dict(os.environ, GTAJAX_NO_REEXEC="1")
+    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
+    payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens")})
+    t_start = time.time()
+    with tempfile.TemporaryDirectory(prefix="gtajax-ab-") as tmp:
+        trees, workers = [], []
+        try:
+            for i, c in enumerate(commits):
+                tree = Path(tmp) / f"{i}-{c}"
+                subprocess.run(["git", "worktree", "add", "-q", "--detach", str(tree), c], cwd=REPO, check=True)
+                trees.append(tree)
+                workers.append(subprocess.Popen([sys.executable, "-c", WORKER, payload], cwd=tree, text=True,
+                                                env=dict(env, PYTHONPATH=str(tree)), stdin=subprocess.PIPE,
+                                                stdout=subprocess.PIPE))
+                # compile one at a time: compiling beside a timed worker would skew nothing yet, but
+                # two compiles at once double the wait for the first
+                ready = workers[-1].stdout.readline().split()
+                if not ready or ready[0] != "ready":
+                    raise SystemExit(f"ab_commits: the worker for {c} failed (see its traceback above)")
+                per_call = int(ready[1])
+            times = [[] for _ in commits]  # by position: the same commit may be given twice (a null A/A)
+            for _ in range(a["rounds"]):
+                for t, w in zip(times, workers):
+                    w.stdin.write("go\n")
+                    w.stdin.flush()
+                    t.append(float(w.stdout.readline()))
+        finally:
+            for w in workers:
+                if w.stdin:
+                    w.stdin.close()
+                w.wait()
+            for tree in trees:
+                subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
+    unit = "steps_per_s" if a["what"] == "env" else "frames_per_s"
+    base = times[0]
+    rows = [{"commit": c, f"{unit}_median": per_call / statistics.median(t), f"{unit}_best": per_call / min(t),
+             "ratio_to_first": statistics.median(b / x for b, x in zip(base, t)), "seconds": t} for c, t in zip(commits, times)]
+    result = {"benchmark": "ab_commits", "settings": {k: a[k] for k in DEFAULTS if k != "out"}, "per_call": per_call,
+              "load_average_end": os.getloadavg(), "wall_seconds": time.time() - t_start, "rows": rows}
+    out = Path(a["out"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(json.dumps(result, indent=1))
+    tmp_out.replace(out)
+    print(f"| commit | {unit} median | best | ratio to {commits[0]} (median of rounds) |\n| --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['commit']} | {r[f'{unit}_median']:,.0f} | {r[f'{unit}_best']:,.0f} | ×{r['ratio_to_first']:.3f} |")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
