@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from gtajax.cli import UserError, run_cli
+
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "ab_commits.json"
 DEFAULTS = {"commits": "HEAD~1,HEAD", "what": "env", "batch": 1024, "steps": 64, "resolution": 32, "rounds": 8,
@@ -67,19 +69,9 @@ for r, line in enumerate(sys.stdin):
 '''
 
 
-def parse(argv) -> dict:
-    a = dict(DEFAULTS)
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in DEFAULTS:
-            raise SystemExit(f"ab_commits: unknown argument {arg!r}; allowed: {', '.join(f'{k}=' for k in DEFAULTS)}")
-        d = DEFAULTS[key]
-        try:
-            a[key] = value.lower() in ("1", "true", "yes") if isinstance(d, bool) else type(d)(value)
-        except ValueError:
-            raise SystemExit(f"ab_commits: {key}={value!r} is not a {type(d).__name__}") from None
+def _check(a: dict) -> dict:
     if a["what"] not in ("env", "render"):
-        raise SystemExit(f"ab_commits: what={a['what']!r}; allowed: env, render")
+        raise UserError(f"what={a['what']!r}; allowed: env, render")
     if a["quick"]:
         a.update(QUICK)
     return a
@@ -88,15 +80,19 @@ def parse(argv) -> dict:
 def resolve(commit: str) -> str:
     r = subprocess.run(["git", "rev-parse", "--short", commit], cwd=REPO, capture_output=True, text=True)
     if r.returncode:
-        raise SystemExit(f"ab_commits: {commit!r} is not a commit of {REPO}")
+        raise UserError(f"{commit!r} is not a commit of {REPO}")
     return r.stdout.strip()
 
 
 def main(argv=None) -> int:
-    a = parse(sys.argv[1:] if argv is None else argv)
+    return run_cli(__doc__, DEFAULTS, argv, _run)
+
+
+def _run(a: dict) -> int:
+    a = _check(a)
     commits = [resolve(c) for c in a["commits"].split(",") if c]
     if len(commits) < 2:
-        raise SystemExit("ab_commits: give at least two commits, e.g. commits=HEAD~1,HEAD")
+        raise UserError("give at least two commits, e.g. commits=HEAD~1,HEAD")
     env = dict(os.environ, GTAJAX_NO_REEXEC="1")
     env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
     payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens")})

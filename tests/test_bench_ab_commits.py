@@ -33,10 +33,12 @@ def test_ab_commits_quick_writes_json(tmp_path, capsys):
     assert "gtajax-ab-" not in listed
 
 
-@pytest.mark.parametrize("args,msg", [(["what=physics"], "what='physics'"), (["batches=3"], "unknown argument"),
+@pytest.mark.parametrize("args,msg", [(["what=physics"], "what='physics'"), (["batches=3"], "unknown key 'batches'"),
                                       (["commits=HEAD"], "at least two"), (["commits=nope,HEAD"], "'nope' is not a commit")])
-def test_ab_commits_bad_input_is_one_line(args, msg):
+def test_ab_commits_bad_input_is_one_line(args, msg, capsys):
     from benchmarks import ab_commits
 
-    with pytest.raises(SystemExit, match=msg):
+    with pytest.raises(SystemExit) as e:
         ab_commits.main(args)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and msg in err and err.count("\n") == 1
