@@ -40,7 +40,7 @@ from gtajax.render import camera, packed
 from gtajax.render.frame import packed_view
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.world import objects
-from gtajax.world.placement import PLACEMENT_UNIFORMS, Placement, object_centres, placement_from_uniforms
+from gtajax.world.placement import PLACEMENT_UNIFORMS, Placement, object_centres, placement_from_uniforms, uniform_index
 from gtajax.world.spec import CELL
 
 MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, LOOK_UP, LOOK_DOWN, STOP, ASK = range(7)
@@ -155,11 +155,6 @@ def _dynamics(a, cell, yaw, pitch, moves):
     return new_cell, new_yaw, new_pitch, pose
 
 
-def _index(u, n):
-    """A uniform index in [0, n) from a uniform u in [0, 1)."""
-    return jnp.minimum(jnp.floor(u * n).astype(jnp.int32), n - 1)
-
-
 def _zeros_stats() -> EpisodeStats:
     z = jnp.float32(0.0)
     i = jnp.int32(0)
@@ -218,8 +213,8 @@ class ObjectNavEnv:
     def _fresh(self, u, params: EnvParams) -> EnvState:
         """A new episode's state (no render) from ``u``, FRESH_UNIFORMS uniforms in [0, 1)."""
         b = params.bank
-        kitchen = params.kitchens[_index(u[0], params.kitchens.shape[0])]
-        target = params.categories[_index(u[1], params.categories.shape[0])]
+        kitchen = params.kitchens[uniform_index(u[0], params.kitchens.shape[0])]
+        target = params.categories[uniform_index(u[1], params.categories.shape[0])]
         teacher = u[2] < params.teacher
         placement = placement_from_uniforms(u[3:3 + PLACEMENT_UNIFORMS], b.num_slots[kitchen])
         mask = b.slot_mask[kitchen]

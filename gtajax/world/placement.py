@@ -29,6 +29,11 @@ def sample_placement(key: jax.Array, num_slots: jax.Array) -> Placement:
 PLACEMENT_UNIFORMS = 2 * objects.NUM_CATEGORIES  # uniforms a placement consumes: slots, then colours
 
 
+def uniform_index(u: jax.Array, n: jax.Array) -> jax.Array:
+    """A uniform index in [0, n) from a uniform ``u`` in [0, 1) (elementwise; int32)."""
+    return jnp.minimum(jnp.floor(u * n).astype(jnp.int32), n - 1)
+
+
 def placement_from_uniforms(u: jax.Array, num_slots: jax.Array) -> Placement:
     """The placement made from ``u`` (float32 [14] in [0, 1)): ``u[:7]`` choose the slots, ``u[7:]``
     the palette colours.  The env draws every random number of a fresh episode in one call
@@ -44,7 +49,7 @@ def placement_from_uniforms(u: jax.Array, num_slots: jax.Array) -> Placement:
     ascending = jnp.full((m,), 2**30, jnp.int32)  # the slots taken so far, ascending; 2**30 pads
     drawn = []
     for i in range(m):
-        x = jnp.minimum(jnp.floor(u[i] * (n - i)).astype(jnp.int32), n - i - 1)
+        x = uniform_index(u[i], n - i)
         for c in range(i):
             x = x + (x >= ascending[c])
         drawn.append(x)
@@ -52,8 +57,7 @@ def placement_from_uniforms(u: jax.Array, num_slots: jax.Array) -> Placement:
         ascending = jnp.where(ascending < x, ascending, jnp.where(before < x, x, before))
     slot = jnp.concatenate([x[None] for x in drawn])
     sizes = jnp.asarray(objects.PALETTE_SIZES)
-    colour = jnp.floor(u[m:] * sizes).astype(jnp.int32)
-    return Placement(slot, jnp.minimum(colour, sizes - 1))
+    return Placement(slot, uniform_index(u[m:], sizes))
 
 
 def object_boxes(slots: jax.Array, placement: Placement):
