@@ -29,6 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.common import write_json
 from gtajax.cli import UserError, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
@@ -132,11 +133,7 @@ def _run(a: dict) -> int:
              "ratio_to_first": statistics.median(b / x for b, x in zip(base, t)), "seconds": t} for c, t in zip(commits, times)]
     result = {"benchmark": "ab_commits", "settings": {k: a[k] for k in DEFAULTS if k != "out"}, "per_call": per_call,
               "load_average_end": os.getloadavg(), "wall_seconds": time.time() - t_start, "rows": rows}
-    out = Path(a["out"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = out.with_suffix(".tmp")
-    tmp_out.write_text(json.dumps(result, indent=1))
-    tmp_out.replace(out)
+    out = write_json(Path(a["out"]).name, result, Path(a["out"]).parent)
     print(f"| commit | {unit} median | best | ratio to {commits[0]} (median of rounds) |\n| --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['commit']} | {r[f'{unit}_median']:,.0f} | {r[f'{unit}_best']:,.0f} | ×{r['ratio_to_first']:.3f} |")
