@@ -50,8 +50,8 @@ import jax
 import jax.numpy as jnp
 
 from gtajax.learn import gru as gru_lib
-from gtajax.learn.layers import (F32, dense_apply, dense_init, patch_conv_init, relu,
-                                 space_to_depth)
+from gtajax.learn import perception as perception_lib
+from gtajax.learn.layers import F32, dense_apply, dense_init, patch_conv_init, relu, space_to_depth
 
 SQRT2 = math.sqrt(2.0)
 
@@ -93,6 +93,15 @@ class PolicyConfig:
     stop_bias: float = 0.0
     """Initial bias of the Stop logit (index 5). Negative values make the untrained policy stop
     rarely, so early episodes explore instead of ending after ~7 steps (1/7 chance per step)."""
+    perception: bool = False
+    """See through the frozen pretrained encoder (:mod:`gtajax.learn.perception`) instead of
+    ``encoder_*``: its 8x8 feature map, gated per channel by the target (gated attention), with
+    the feedback mask as one more channel, then one trainable 2x2 merge to
+    ``perception_merge`` channels, flattened (plus ``encoder_dense``)."""
+    perception_path: str = ""
+    """The encoder file ('' = the shipped ``learn/data/perception-<image_size>.npz``)."""
+    perception_merge: int = 32
+    """Output channels of the trainable 2x2 merge over the gated feature map."""
 
     def __post_init__(self):
         if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
@@ -113,12 +122,16 @@ class PolicyConfig:
 
     @property
     def encoder_grid(self) -> int:
+        if self.perception:
+            return self.image_size // 8
         return self.image_size // self.total_stride
 
     @property
     def encoder_out(self) -> int:
         if self.encoder_dense:
             return self.encoder_dense
+        if self.perception:
+            return self.encoder_grid ** 2 * self.perception_merge
         return self.encoder_grid ** 2 * self.encoder_channels[-1]
 
     @property
@@ -132,9 +145,14 @@ class PolicyConfig:
 
 
 # ----------------------------------------------------------------------------- init
-def init_policy(key, cfg: PolicyConfig):
-    """Parameter pytree (nested dicts of float32 arrays)."""
+def init_policy(key, cfg: PolicyConfig, perception_params=None):
+    """Parameter pytree (nested dicts of float32 arrays). With ``cfg.perception`` the frozen
+    encoder's weights are part of it (``params["perception"]``, loaded from
+    ``cfg.perception_path`` unless given), so a checkpoint carries what its policy saw through;
+    the policy reads them through ``stop_gradient``, so PPO never changes them."""
     keys = iter(jax.random.split(key, 16 + len(cfg.encoder_patches) + len(cfg.backbone)))
+    if cfg.perception:
+        return _init_perceiving(keys, cfg, perception_params)
     enc = {}
     k0, c0 = cfg.encoder_patches[0], cfg.encoder_channels[0]
     # First layer: one conv over RGB-D(-M), stored as per-modality row blocks of the same
@@ -154,8 +172,12 @@ def init_policy(key, cfg: PolicyConfig):
         c_prev = c
     if cfg.encoder_dense:
         enc["dense"] = dense_init(next(keys), cfg.encoder_grid ** 2 * c_prev, cfg.encoder_dense)
-    params = {"encoder": enc,
-              "target": dense_init(next(keys), cfg.embedding_dim, cfg.target_proj)}
+    return _init_core(keys, cfg, {"encoder": enc})
+
+
+def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
+    """Target projection, GRU, backbone and heads (everything after the image encoder)."""
+    params["target"] = dense_init(next(keys), cfg.embedding_dim, cfg.target_proj)
     if cfg.use_feedback_embedding:
         params["feedback"] = dense_init(next(keys), cfg.embedding_dim, cfg.feedback_proj)
     params["gru"] = gru_lib.gru_init(next(keys), cfg.gru_input_size, cfg.gru_size)
@@ -169,6 +191,54 @@ def init_policy(key, cfg: PolicyConfig):
     params["pi"]["b"] = params["pi"]["b"].at[5].set(cfg.stop_bias)  # 5 = Stop (env.core.STOP)
     params["v"] = dense_init(next(keys), n, 1, gain=1.0)
     return params
+
+
+def _init_perceiving(keys, cfg: PolicyConfig, pp) -> dict:
+    if pp is None:
+        pp, pcfg, _ = perception_lib.load(cfg.perception_path or None, cfg.image_size)
+    else:
+        pcfg = perception_lib.PerceptionConfig(image_size=cfg.image_size,
+                                               channels=tuple(int(v["b"].shape[0]) for v in
+                                                              (pp["conv1"], pp["conv2"], pp["conv3"])))
+    c = pcfg.features
+    enc = {"gate": dense_init(next(keys), cfg.target_proj, c, gain=1.0),
+           "merge": patch_conv_init(next(keys), 2, c + int(cfg.use_mask), cfg.perception_merge)}
+    if cfg.encoder_dense:
+        enc["dense"] = dense_init(next(keys), cfg.encoder_grid ** 2 * cfg.perception_merge, cfg.encoder_dense)
+    params = {"perception": jax.tree.map(jnp.asarray, pp), "encoder": enc}
+    return _init_core(keys, cfg, params)
+
+
+def encode_percept(params, cfg: PolicyConfig, feats, target, mask_patch=None):
+    """Frozen feature map ``feats [N, g, g, C]`` -> image features ``[N, encoder_out]``: gated
+    attention (Chaplot et al. 2018) — every channel scaled by ``sigmoid`` of a projection of the
+    target — then the feedback mask's per-patch fraction as one more channel, one trainable 2x2
+    merge and the flatten."""
+    enc = params["encoder"]
+    n = feats.shape[0]
+    h = feats * jax.nn.sigmoid(dense_apply(enc["gate"], target))[:, None, None, :]
+    if cfg.use_mask:
+        if mask_patch is None:
+            raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
+        h = jnp.concatenate([h, mask_patch[..., None]], axis=-1)
+    h = relu(space_to_depth(h, 2) @ enc["merge"]["w"] + enc["merge"]["b"])
+    h = h.reshape(n, -1)
+    if cfg.encoder_dense:
+        h = relu(dense_apply(enc["dense"], h))
+    return h
+
+
+def percept(params, pixels):
+    """The frozen encoder's feature map of packed frames ``[N, H, W]`` (no gradient flows)."""
+    return perception_lib.features(jax.lax.stop_gradient(params["perception"]), pixels)
+
+
+def mask_patches(pixels, gate, grid: int):
+    """Fraction of each ``H/grid``-sized patch that the feedback mask covers: ``[N, grid, grid]``
+    (the target bit where ``gate``, zero elsewhere)."""
+    n, hh, ww = pixels.shape
+    bit = ((jnp.asarray(pixels, jnp.uint32) >> 31) == 1) & jnp.asarray(gate, jnp.bool_)[:, None, None]
+    return bit.astype(F32).reshape(n, grid, hh // grid, grid, ww // grid).mean(axis=(2, 4))
 
 
 def initial_hidden(cfg: PolicyConfig, batch: int):
@@ -339,7 +409,13 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
         target = jnp.take(table, jnp.asarray(obs["target_index"], jnp.int32), axis=0)
     else:
         target = relu(dense_apply(params["target"], obs["target_embedding"].astype(F32)))
-    feats = [_encode_obs(params, cfg, obs), target,
+    if cfg.perception:
+        f = obs["percept"] if "percept" in obs else percept(params, obs["pixels"])
+        mp = mask_patches(obs["pixels"], obs["mask_gate"], f.shape[1]) if cfg.use_mask else None
+        image = encode_percept(params, cfg, f, target, mp)
+    else:
+        image = _encode_obs(params, cfg, obs)
+    feats = [image, target,
              jnp.asarray(obs["teacher_present"], F32)[:, None],
              _prev_action_onehot(cfg, obs["prev_action"], reset)]
     if cfg.use_feedback_scalar:

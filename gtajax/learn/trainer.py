@@ -50,9 +50,10 @@ from gtajax.env import feedback as fb
 from gtajax.env import language
 from gtajax.env.core import ASK, EnvConfig, ObjectNavEnv
 from gtajax.learn import distributions as dist
+from gtajax.learn import perception as perception_lib
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm, linear_schedule
 from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, init_policy,
-                                 initial_hidden, patch_pixels_kmajor)
+                                 initial_hidden, patch_pixels_kmajor, percept)
 from gtajax.learn.ppo import PPOLossConfig, gae, ppo_loss_from_outputs
 from gtajax.render import packed
 from gtajax.world.objects import NUM_CATEGORIES
@@ -123,6 +124,10 @@ class TrainConfig:
     gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
     backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
     stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
+    perception: bool = _f(False, "see through the frozen pretrained encoder (learn/perception.py, the paper's "
+                                 "frozen ResNet analogue) instead of the trainable encoder/encoder_patches CNN")
+    perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
+    perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
     out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = _f(False, "plain log lines instead of the progress bar")
@@ -197,6 +202,11 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
 
 
 def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
+    if cfg.perception:  # a missing or foreign encoder file is the user's mistake: say so now
+        try:
+            perception_lib.load(cfg.perception_path or None, cfg.resolution)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     try:
         return PolicyConfig(
             image_size=cfg.resolution,
@@ -212,6 +222,9 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             backbone=tuple(int(x) for x in cfg.backbone),
             stop_bias=float(cfg.stop_bias),
             num_actions=ecfg.num_actions,
+            perception=bool(cfg.perception),
+            perception_path=str(cfg.perception_path),
+            perception_merge=int(cfg.perception_merge),
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
@@ -276,6 +289,8 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig, packed_pixels: bool =
         obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
     if pcfg.use_feedback_embedding:
         obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
+    if "percept" in cobs:  # the frozen encoder's features, computed once in the rollout
+        obs["percept"] = cobs["percept"]
     return obs
 
 
@@ -427,6 +442,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
             env_state, cobs, hidden, reset, acc = carry
             k_act, k_env = jax.random.split(k)
             pobs = policy_obs(cobs, eparams.embeddings, pcfg)
+            if pcfg.perception:  # kept for the update: its epochs then never rerun the frozen encoder
+                pobs["percept"] = percept(params, pobs["pixels"])
             logits, value, hidden_new = apply_policy(params, pcfg, pobs, hidden, reset)
             gumbel = local_rows(jax.random.gumbel(k_act, (B, A), F32))
             action = jnp.argmax(logits + gumbel, axis=-1).astype(jnp.int32)
@@ -441,7 +458,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
                      lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
                      teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
             acc = jax.tree.map(jnp.add, acc, s)
-            tr = {"obs": cobs, "reset": reset, "action": action, "logp": logp, "value": value,
+            tr = {"obs": dict(cobs, percept=pobs["percept"]) if pcfg.perception else cobs, "reset": reset, "action": action, "logp": logp, "value": value,
                   "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
             return (env_state2, compact_obs(obs2, feedback), hidden_new, dm, acc), tr
 
@@ -470,7 +487,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         # position-in-patch leading: the encoder then runs channel-major (see
         # policy.encode_pixels_kmajor: its weight gradients need no transposed copy of X)
         obs = dict(traj["obs"])
-        obs["pixels_kmajor"] = patch_pixels_kmajor(obs.pop("pixels"), pcfg.encoder_patches[0])
+        if not pcfg.perception:
+            obs["pixels_kmajor"] = patch_pixels_kmajor(obs.pop("pixels"), pcfg.encoder_patches[0])
         data = {"obs": obs, "reset": traj["reset"], "actions": traj["action"],
                 "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
                 "returns": ret}
@@ -499,10 +517,11 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
             if M == 1:
                 return minibatch(carry, dict(data, hidden0=h0))
             sel = jax.random.permutation(k, Bl).reshape(M, mbs)
-            pix = data["obs"]["pixels_kmajor"]  # [k*k, T, B, h, w]: envs on axis 2
             rest = dict(data, obs={kk: v for kk, v in data["obs"].items() if kk != "pixels_kmajor"})
             mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), rest)
-            mbs_data["obs"]["pixels_kmajor"] = jnp.moveaxis(jnp.take(pix, sel, axis=2), 2, 0)
+            if "pixels_kmajor" in data["obs"]:  # [k*k, T, B, h, w]: envs on axis 2
+                pix = data["obs"]["pixels_kmajor"]
+                mbs_data["obs"]["pixels_kmajor"] = jnp.moveaxis(jnp.take(pix, sel, axis=2), 2, 0)
             mbs_data["hidden0"] = jnp.take(h0, sel, axis=0)
             return jax.lax.scan(minibatch, carry, mbs_data)
 
