@@ -56,7 +56,37 @@ def run_cli(doc: str, defaults: dict[str, object], argv: list[str] | None, body,
         fail(str(e))
     except OSError as e:
         fail(f"cannot read or write {e.filename!r}: {e.strerror}" if e.filename else f"I/O error: {e}")
+    except KeyboardInterrupt:
+        print("\ninterrupted (Ctrl-C): stopped; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0 if rc is None else int(rc)
+
+
+EXIT_INTERRUPTED = 130
+
+
+def check_writable(folder: str, what: str) -> None:
+    """Fail early (``UserError``, one line) unless a file can be created in ``folder`` — or, where
+    it does not exist yet, in its nearest existing ancestor (where it would be made).  A real
+    probe file (created and removed), so read-only mounts and root alike are judged right.
+    ``what`` names the setting in the message (e.g. ``"out='runs/x'"``)."""
+    import os
+    import tempfile
+
+    p = os.path.abspath(folder or ".")
+    while not os.path.exists(p):
+        parent = os.path.dirname(p)
+        if parent == p:
+            break
+        p = parent
+    if not os.path.isdir(p):
+        raise UserError(f"cannot write {what}: {p!r} is not a folder")
+    try:
+        fd, name = tempfile.mkstemp(prefix=".gtajax-write-test-", dir=p)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise UserError(f"cannot write {what}: {e.strerror or e} ({p})") from None
 
 
 def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> None:

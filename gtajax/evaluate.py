@@ -50,7 +50,6 @@ ALL_SPLITS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
 def load_run(run_dir: str):
     """-> (TrainConfig, policy params (host arrays), PolicyConfig, EnvConfig of training)."""
     import yaml
-    from omegaconf import OmegaConf
 
     from gtajax import train as train_cli
     from gtajax.learn import trainer as T
@@ -63,7 +62,7 @@ def load_run(run_dir: str):
     try:
         with open(cfg_path) as f:
             saved = yaml.safe_load(f)
-        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(T.TrainConfig), saved))
+        cfg = train_cli.config_from_dict(saved)  # strings literal: a path with ${ in it is a path
     except Exception as e:  # noqa: BLE001 - any unreadable config is the user's folder's problem
         raise UserError(f"unreadable run config {cfg_path}: {type(e).__name__}") from None
     arrays, meta = train_cli.load_checkpoint(run_dir)
@@ -343,6 +342,14 @@ def run(a: dict) -> dict:
     for k in ("episodes", "envs", "chunk"):
         if a[k] <= 0:
             raise UserError(f"{k} must be a positive integer, got {a[k]}")
+    if not a["run"] or not os.path.isdir(a["run"]):
+        raise UserError(f"run folder {a['run']!r} does not exist")
+    out = a["out"] or os.path.join(a["run"], "eval.json")
+    if os.path.isdir(out):
+        raise UserError(f"out={out!r} is a folder; give a file path such as eval.json")
+    from gtajax.cli import check_writable
+
+    check_writable(os.path.dirname(out) or ".", f"out={out!r}")  # before any work
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
     if a["random"]:
         if a["greedy"]:
@@ -395,7 +402,6 @@ def run(a: dict) -> dict:
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
               "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
               "results": results}
-    out = a["out"] or os.path.join(a["run"], "eval.json")
     tmp = out + ".tmp"
     try:
         with open(tmp, "w") as f:

@@ -3,22 +3,42 @@
 Every key of :class:`gtajax.learn.trainer.TrainConfig` may be given as ``key=value`` (omegaconf
 dotlist; lists as ``kitchens=[kitchen_06]``); ``--help`` lists them with defaults and meanings.
 
+Values are literal: ``out='/x/run_${x}'`` is that path (no OmegaConf interpolation), a ``str`` key
+takes the text as typed, and an ``int`` key takes an integral float (``total_steps=1e6``).
+
 Run folder (``out``, default ``runs/<curriculum>-s<seed>``):
 
-- ``config.yaml``   the resolved configuration;
+- ``config.yaml``   the resolved configuration (written first, before the kitchens are built);
 - ``metrics.jsonl`` one JSON line per logged update (env steps, SPS, losses, entropy, approx_kl,
   SR/SPL/ask % and λ statistics over the episodes finished since the previous line);
-- ``checkpoint.npz`` (+ ``checkpoint.json``, the same metadata readable) — params, Adam state,
-  PRNG key, env state, carried obs, GRU hidden state, counters and the config, written
-  atomically (temporary file + ``os.replace``) every ``checkpoint_every`` updates, at the end and
-  on Ctrl-C.  ``np.load(allow_pickle=False)`` reads it; there is no pickle anywhere.
+- ``checkpoint.npz`` — params, Adam state, PRNG key, env state, carried obs, GRU hidden state,
+  counters, and the metadata (update, config, …) in the same file (:mod:`gtajax.checkpoint`):
+  one atomic unit (temporary file + ``os.replace``) written every ``checkpoint_every`` updates,
+  at the end and on Ctrl-C.  ``np.load(allow_pickle=False)`` reads it; there is no pickle
+  anywhere.  ``checkpoint.json`` is a readable copy of the metadata that nothing reads (a
+  kill between the two writes leaves it behind; the next start repairs it).  A checkpoint
+  with non-finite parameters is never written and never loaded;
+- ``train.lock``    the OS lock (``flock``) of the process training in the folder
+  (:mod:`gtajax.runlock`): a second training there is refused with one line naming the holder;
+  a crash or kill releases it.
 
-``resume=true`` continues bit-for-bit: a run killed (even by SIGKILL) and resumed ends with the
-same parameters and metrics lines as an uninterrupted run (``metrics.jsonl`` lines after the
-checkpoint are dropped and recomputed; only the timing fields ``time``/``sps`` differ).
+``resume=true`` continues the run in ``out`` from its own ``config.yaml`` (``out=X resume=true``
+is enough; keys given beside it must agree with the run's, except ``quiet``,
+``checkpoint_every`` and the process keys — ``cpu_devices`` and the multi-host ones), bit-for-bit:
+a run killed (even by SIGKILL) and resumed ends with the same parameters and metrics lines as an
+uninterrupted run (``metrics.jsonl`` lines after the checkpoint are dropped and recomputed; only
+the timing fields ``time``/``sps`` differ).  A run stopped before its first checkpoint (in its
+build, its compile or its first updates) resumes from update 0; a fresh start into a folder whose
+config never trained starts over.  A fresh start never overwrites another run, nor a
+``metrics.jsonl`` without its ``config.yaml``.
 
-Exit codes: 0 done, 2 a user error (one line on stderr, nothing written), 130 interrupted
-(checkpoint saved).
+Before any work the folder is checked writable (a probe file), so a read-only place fails at
+once.  Training stops at the first update whose loss statistics or parameters are not finite,
+with one line naming the update, writing no checkpoint (the last good one stays).
+
+Exit codes: 0 done, 2 a user error (one line on stderr, nothing written), 3 the training diverged
+(non-finite loss or parameters; one line), 130 interrupted (Ctrl-C in training: checkpoint saved;
+in the start-up, build or compile: one line, nothing to save).
 
 Speed: the process re-execs itself once with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (huge
 pages for fresh large buffers, PERFORMANCE_NOTES.md) and, on the CPU, with
@@ -35,16 +55,21 @@ import signal
 import sys
 import time
 
-from gtajax.cli import UserError, reexec_with_hugepages  # one user-error type for every command
+from gtajax import checkpoint as ckpt_lib
+from gtajax.checkpoint import CHECKPOINT, CHECKPOINT_META, FORMAT  # noqa: F401 - re-exported
+from gtajax.cli import UserError, check_writable, reexec_with_hugepages  # one user-error type for every command
 
 EXIT_USAGE = 2
+EXIT_DIVERGED = 3
 EXIT_INTERRUPTED = 130
-CHECKPOINT = "checkpoint.npz"
-CHECKPOINT_META = "checkpoint.json"
 METRICS = "metrics.jsonl"
 CONFIG = "config.yaml"
-FORMAT = "gtajax-train-checkpoint-v1"
 TIMING_KEYS = ("time", "sps")
+# keys that describe this process, not the run: on resume=true they come from the command line
+# (or their defaults), never from the run's config.yaml
+PROCESS_KEYS = ("out", "resume", "cpu_devices", "distributed", "coordinator", "num_processes", "process_id")
+# the learning metrics that must stay finite (the env's own statistics are not checked)
+FINITE_METRICS = ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "grad_norm", "value_mean")
 
 
 # ----------------------------------------------------------------------------- process setup
@@ -75,7 +100,9 @@ def print_help(file=None) -> None:
     file = sys.stdout if file is None else file
     from gtajax.learn.trainer import CURRICULA, config_help
 
-    print("usage: python -m gtajax.train curriculum=<name> [key=value ...]\n", file=file)
+    print("usage: python -m gtajax.train curriculum=<name> [key=value ...]\n"
+          "       python -m gtajax.train out=<run folder> resume=true   (continue a run with its config.yaml)\n",
+          file=file)
     print("curricula: " + ", ".join(f"{k} ({m}, eta={e:g})" for k, (m, e) in CURRICULA.items()) + "\n",
           file=file)
     rows = config_help()
@@ -85,6 +112,75 @@ def print_help(file=None) -> None:
         print(f"  {name:<{w}}  {typ:<9} default {d}\n  {'':<{w}}  {help_}", file=file)
 
 
+def _escape(v):
+    """Strings taken literally by OmegaConf: ``${…}`` is text, not an interpolation (a path is a
+    path).  A run of k backslashes before ``${`` becomes 2k + 1 (OmegaConf's escaping)."""
+    import re
+
+    if isinstance(v, str):
+        return re.sub(r"(\\*)\$\{", lambda m: "\\" * (2 * len(m.group(1)) + 1) + "${", v)
+    if isinstance(v, (list, tuple)):
+        return [_escape(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _escape(x) for k, x in v.items()}
+    return v
+
+
+def _type_hints():
+    import typing
+
+    from gtajax.learn.trainer import TrainConfig
+
+    try:
+        return typing.get_type_hints(TrainConfig)
+    except Exception:  # noqa: BLE001 - an unresolvable annotation: let OmegaConf judge every value
+        return {}
+
+
+def _parse_value(key: str, raw: str, hint):
+    """One ``key=value`` value by the key's type: ``str`` keys take the text as it is (``out=007``
+    stays ``'007'``), lists of strings keep their items as text, other values are YAML as in
+    OmegaConf, and an integral float for an ``int`` key is that integer (``total_steps=1e6``)."""
+    import typing
+
+    import yaml
+
+    try:
+        from omegaconf._yaml import get_yaml_loader
+        loader = get_yaml_loader()
+    except ImportError:  # another omegaconf layout
+        loader = yaml.SafeLoader
+    if hint is str:
+        return raw
+    args = typing.get_args(hint)
+    try:
+        if typing.get_origin(hint) in (list, tuple) and args and args[0] is str:
+            return yaml.load(raw, Loader=yaml.BaseLoader) if raw.strip() else raw
+        v = yaml.load(raw, Loader=loader) if raw.strip() else raw
+    except yaml.YAMLError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UserError(f"bad value {key}={raw!r}: not a valid value ({first}); see --help") from None
+    if hint is int and isinstance(v, float) and math.isfinite(v) and v.is_integer():
+        v = int(v)
+    return v
+
+
+def _omegaconf_error(e, where="") -> UserError:
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    key = getattr(e, "full_key", None)
+    return UserError(f"bad configuration{where}{f' (key {key!r})' if key else ''}: {msg}; see --help")
+
+
+def config_from_dict(d: dict):
+    """A :class:`TrainConfig` from a plain dict (a run's ``config.yaml``): missing keys take their
+    defaults, strings are literal; OmegaConf errors propagate (``OmegaConfBaseException``)."""
+    from omegaconf import OmegaConf
+
+    from gtajax.learn.trainer import TrainConfig
+
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.create(_escape(d))))
+
+
 def parse_config(argv):
     """dotlist -> TrainConfig (raises UserError with one line)."""
     from omegaconf import OmegaConf
@@ -92,21 +188,95 @@ def parse_config(argv):
 
     from gtajax.learn.trainer import TrainConfig
 
+    hints = _type_hints()
+    given: dict = {}
     for a in argv:
         if "=" not in a:
             raise UserError(f"bad argument {a!r}: expected key=value (see --help)")
+        k, raw = a.split("=", 1)
+        parts = k.split(".")
+        node = given
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = _parse_value(k, raw, hints.get(k))
     try:
         base = OmegaConf.structured(TrainConfig)
-        merged = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))
+        merged = OmegaConf.merge(base, OmegaConf.create(_escape(given)))
         cfg = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        key = getattr(e, "full_key", None)
-        where = f" (key {key!r})" if key else ""
-        raise UserError(f"bad configuration{where}: {msg}; see --help") from None
+        raise _omegaconf_error(e) from None
     if not cfg.out:
         cfg.out = os.path.join("runs", f"{cfg.curriculum}-s{cfg.seed}")
     return cfg
+
+
+def given_keys(argv) -> set[str]:
+    return {a.split("=", 1)[0].split(".")[0] for a in argv if "=" in a}
+
+
+def resolve_config(argv):
+    """The configuration a command line means: ``parse_config``; with ``resume=true`` the run's
+    own ``config.yaml`` (or, without one, its checkpoint's config), where each key given beside
+    ``resume=true`` must agree with the run's (``UserError`` otherwise) except the
+    :data:`VOLATILE` ones, which the command line sets."""
+    cfg = parse_config(argv)
+    return resume_config(cfg, given_keys(argv)) if cfg.resume else cfg
+
+
+def _read_yaml(path: str):
+    import yaml
+
+    try:
+        with open(path) as f:
+            return yaml.safe_load(f)
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as e:
+        raise UserError(f"unreadable {path}: {type(e).__name__}") from None
+
+
+def _norm(v):
+    return [_norm(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+
+def resume_config(cfg, given: set[str]):
+    import dataclasses
+
+    from omegaconf.errors import OmegaConfBaseException
+
+    from gtajax.learn.trainer import TrainConfig, VOLATILE_KEYS
+
+    out = cfg.out
+    cfg_path = os.path.join(out, CONFIG)
+    if os.path.isfile(cfg_path):
+        saved, source = _read_yaml(cfg_path), cfg_path
+    else:
+        meta = ckpt_lib.read_meta(out) if os.path.isdir(out) else None
+        if meta is None:
+            why = "does not exist" if not os.path.exists(out) else f"holds no run (no {CONFIG}, no {CHECKPOINT})"
+            raise UserError(f"resume=true but {out!r} {why}")
+        saved, source = meta.get("config"), os.path.join(out, CHECKPOINT)
+    if not isinstance(saved, dict):
+        raise UserError(f"resume=true but {source} is not a gtajax run configuration")
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(saved) - known)
+    if unknown:
+        raise UserError(f"resume=true but {source} has keys this gtajax does not know ({', '.join(unknown)}): "
+                        "it was written by another version")
+    try:
+        run_cfg = config_from_dict(saved)
+    except OmegaConfBaseException as e:
+        raise _omegaconf_error(e, f" in {source}") from None
+    skip = set(VOLATILE_KEYS) | set(PROCESS_KEYS)
+    diffs = [f"{k}={_norm(getattr(cfg, k))!r} given, the run has {_norm(getattr(run_cfg, k))!r}"
+             for k in sorted(given) if k in known and k not in skip
+             and _norm(getattr(cfg, k)) != _norm(getattr(run_cfg, k))]
+    if diffs:
+        raise UserError(f"resume=true but {out!r} holds a different run ({'; '.join(diffs[:3])}"
+                        f"{' …' if len(diffs) > 3 else ''}; from {source}): leave those keys out to continue it, "
+                        "or choose another out")
+    for k in known & (set(VOLATILE_KEYS) | set(PROCESS_KEYS)):
+        if k in given or k in PROCESS_KEYS:
+            setattr(run_cfg, k, getattr(cfg, k))
+    return run_cfg
 
 
 def config_dict(cfg) -> dict:
@@ -116,9 +286,12 @@ def config_dict(cfg) -> dict:
 
 
 def _identity(d: dict) -> dict:
-    from gtajax.learn.trainer import VOLATILE_KEYS
+    """The keys that make a run (not VOLATILE), a key missing from ``d`` (a config written before
+    that key existed) taking its default."""
+    from gtajax.learn.trainer import TrainConfig, VOLATILE_KEYS
 
-    return {k: v for k, v in d.items() if k not in VOLATILE_KEYS}
+    full = {**config_dict(TrainConfig()), **d}
+    return {k: _norm(v) for k, v in full.items() if k not in VOLATILE_KEYS and k not in PROCESS_KEYS}
 
 
 def _diff(a: dict, b: dict) -> str:
@@ -127,53 +300,10 @@ def _diff(a: dict, b: dict) -> str:
     return "; ".join(diffs[:3]) + (" …" if len(diffs) > 3 else "")
 
 
-# ----------------------------------------------------------------------------- checkpoint files
-def _atomic_write_bytes(path: str, write) -> None:
-    tmp = f"{path}.tmp.{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def save_checkpoint(out: str, arrays: dict, meta: dict) -> None:
-    import numpy as np
-
-    payload = {f"state/{k}": np.asarray(v) for k, v in arrays.items()}
-    payload["__meta__"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), np.uint8)
-    _atomic_write_bytes(os.path.join(out, CHECKPOINT), lambda f: np.savez(f, **payload))
-    _atomic_write_bytes(os.path.join(out, CHECKPOINT_META),
-                        lambda f: f.write(json.dumps(meta, indent=1, sort_keys=True).encode()))
-
-
-def load_checkpoint(out: str):
-    """-> (arrays dict, meta); UserError for a missing, corrupt or foreign file."""
-    import zipfile
-
-    import numpy as np
-
-    path = os.path.join(out, CHECKPOINT)
-    if not os.path.exists(path):
-        raise UserError(f"resume=true but there is no checkpoint in {out!r} ({CHECKPOINT} missing)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "__meta__" not in z.files:
-                raise UserError(f"{path} is not a gtajax training checkpoint (no metadata)")
-            meta = json.loads(z["__meta__"].tobytes().decode())
-            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-                raise UserError(f"{path} is not a gtajax training checkpoint (format "
-                                f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
-            arrays = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
-    except UserError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, UnicodeDecodeError) as e:
-        raise UserError(f"corrupt checkpoint {path}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
-    return arrays, meta
+# ----------------------------------------------------------------------------- run folder files
+_atomic_write_bytes = ckpt_lib.atomic_write_bytes
+save_checkpoint = ckpt_lib.save_checkpoint
+load_checkpoint = ckpt_lib.load_checkpoint
 
 
 def _json_float(x):
@@ -195,6 +325,49 @@ def read_metrics(out: str) -> list[dict]:
                 except json.JSONDecodeError:
                     break  # a line cut by a kill
     return rows
+
+
+def _inspect(cfg, cfgd) -> tuple[str, object]:
+    """What the run folder allows (read-only): ``("fresh", None)`` a new run; ``("restart",
+    None)`` this run's config and no checkpoint (interrupted before its first one, or never
+    trained): start from update 0; ``("resume", (arrays, meta))``.  ``UserError`` otherwise."""
+    out = cfg.out
+    cfg_path, ck_path, m_path = (os.path.join(out, n) for n in (CONFIG, CHECKPOINT, METRICS))
+    has_cfg, has_ck = os.path.exists(cfg_path), os.path.exists(ck_path)
+    on_disk = _read_yaml(cfg_path) if has_cfg else None
+    if has_cfg and not isinstance(on_disk, dict):
+        raise UserError(f"{cfg_path} is not a gtajax run configuration; choose another out")
+    same = has_cfg and _identity(on_disk) == _identity(cfgd)
+    differs = f"{out!r} holds a different run ({_diff(_identity(on_disk), _identity(cfgd))})" if has_cfg else ""
+    logged = len(read_metrics(out))
+    if cfg.resume:
+        if has_cfg and not same:
+            raise UserError(f"resume=true but {differs}; choose another out")
+        if not has_cfg and not has_ck:
+            raise UserError(f"resume=true but {out!r} holds no run (no {CONFIG}, no {CHECKPOINT})")
+        if not has_ck:
+            return "restart", None
+        ckpt = load_checkpoint(out)
+        saved = ckpt[1].get("config")
+        if not isinstance(saved, dict) or _identity(saved) != _identity(cfgd):
+            raise UserError(f"resume=true but the checkpoint in {out!r} is of a different run "
+                            f"({_diff(_identity(saved if isinstance(saved, dict) else {}), _identity(cfgd))})")
+        return "resume", ckpt
+    if has_ck:
+        if same:
+            raise UserError(f"{out!r} already holds this run; pass resume=true to continue it or choose another out")
+        raise UserError((differs or f"{out!r} holds a run's {CHECKPOINT} but no {CONFIG}") + "; choose another out")
+    if has_cfg:
+        if logged:
+            if same:
+                raise UserError(f"{out!r} already holds this run ({logged} updates logged, no checkpoint yet); "
+                                "pass resume=true to start it over from update 0, or choose another out")
+            raise UserError(f"{differs}; choose another out")
+        return "restart", None  # a config that never trained: nothing to lose
+    if os.path.exists(m_path) and os.path.getsize(m_path) > 0:
+        raise UserError(f"{out!r} holds a {METRICS} but no {CONFIG}: not a run gtajax wrote; choose another out "
+                        "(nothing was changed)")
+    return "fresh", None
 
 
 # ----------------------------------------------------------------------------- the run
@@ -229,15 +402,40 @@ def _init_distributed(jax, cfg) -> None:
         raise UserError(f"distributed=true: jax.distributed.initialize failed: {str(e).splitlines()[0]}") from None
 
 
+_PHASE = {"now": "setup"}
+PHASES = {"setup": "start-up", "build": "the kitchen build", "compile": "compilation", "training": "training"}
+
+
+def _phase(name: str) -> None:
+    """Enter a start-up phase (named by a Ctrl-C there); ``GTAJAX_DEBUG_SIGINT_AT_PHASE=<name>``
+    makes the process send itself SIGINT as the phase begins (deterministic tests)."""
+    _PHASE["now"] = name
+    if os.environ.get("GTAJAX_DEBUG_SIGINT_AT_PHASE") == name:
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def _all_finite_fn():
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def all_finite(tree):
+        leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+        return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
+
+    return all_finite
+
+
 def run(cfg) -> int:
     import numpy as np
-    import yaml
 
     import jax
 
     from gtajax import compile_cache
     from gtajax.learn import trainer as T
+    from gtajax.runlock import RunLock
 
+    _phase("setup")
     compile_cache.enable()
     cfgd = config_dict(cfg)
     out = cfg.out
@@ -248,49 +446,92 @@ def run(cfg) -> int:
     is_main = jax.process_index() == 0
     try:
         T.check_config(cfg, len(devices))
+        T.policy_config(cfg, T.env_config(cfg))  # cheap checks of the env and policy keys, before any work
     except T.ConfigError as e:
         raise UserError(str(e)) from None
 
-    # ---- the run folder, validated before anything is written
+    # ---- the run folder: validated (read-only), then locked and validated again
     if os.path.exists(out) and not os.path.isdir(out):
         raise UserError(f"out={out!r} exists and is not a folder")
-    cfg_path = os.path.join(out, CONFIG)
-    ckpt = None
-    if cfg.resume:
-        if not os.path.exists(cfg_path) and not os.path.exists(os.path.join(out, CHECKPOINT)):
-            raise UserError(f"resume=true but {out!r} holds no run (no {CONFIG}, no {CHECKPOINT})")
-        ckpt = load_checkpoint(out)
-        saved = ckpt[1].get("config", {})
-        if _identity(saved) != _identity(cfgd):
-            raise UserError(f"resume=true but the checkpoint in {out!r} is of a different run ({_diff(_identity(saved), _identity(cfgd))})")
-        if os.path.exists(cfg_path):
-            try:
-                with open(cfg_path) as f:
-                    on_disk = yaml.safe_load(f)
-            except (OSError, yaml.YAMLError) as e:
-                raise UserError(f"unreadable {cfg_path}: {type(e).__name__}") from None
-            if not isinstance(on_disk, dict) or _identity(on_disk) != _identity(cfgd):
-                raise UserError(f"{out!r} holds a different run (config.yaml differs: "
-                                f"{_diff(_identity(on_disk or {}), _identity(cfgd))})")
-    elif os.path.exists(cfg_path) or os.path.exists(os.path.join(out, CHECKPOINT)):
+    if is_main:
+        check_writable(out, f"out={out!r}")
+    _inspect(cfg, cfgd)
+    lock, created = None, False
+    if is_main:
+        created = not os.path.isdir(out)
         try:
-            with open(cfg_path) as f:
-                on_disk = yaml.safe_load(f)
-        except (OSError, yaml.YAMLError):
-            on_disk = None
-        if isinstance(on_disk, dict) and _identity(on_disk) == _identity(cfgd):
-            raise UserError(f"{out!r} already holds this run; pass resume=true to continue it or choose another out")
-        raise UserError(f"{out!r} holds a different run" +
-                        (f" ({_diff(_identity(on_disk), _identity(cfgd))})" if isinstance(on_disk, dict) else "") +
-                        "; choose another out")
+            os.makedirs(out, exist_ok=True)
+        except OSError as e:
+            raise UserError(f"cannot create out={out!r}: {e.strerror}") from None
+        lock = RunLock(out).acquire()
+    try:
+        return _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T)
+    finally:
+        if lock is not None:
+            lock.release()
 
+
+def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
+    import yaml
+
+    out = cfg.out
+    kind, ckpt = _inspect(cfg, cfgd)  # again: another process may have written before we locked
+    cfg_path = os.path.join(out, CONFIG)
+    if is_main:
+        ckpt_lib.remove_stale_tmp(out)
+    num_updates = cfg.total_steps // (cfg.num_envs * cfg.num_steps)
+    start_update = 0
+    if ckpt is not None:
+        meta = ckpt[1]
+        start_update = int(meta["update"])
+        if is_main:
+            # checkpoint.json is the npz's readable copy: repair it when a kill left it behind
+            try:
+                with open(os.path.join(out, CHECKPOINT_META)) as f:
+                    copy_ok = json.load(f) == meta
+            except (OSError, ValueError):
+                copy_ok = False
+            if not copy_ok:
+                ckpt_lib.write_meta_copy(out, meta)
+        if start_update >= num_updates:
+            print(f"run in {out!r} is already finished ({start_update} updates)")
+            return 0
+
+    wrote: list[str] = []  # files this process created for a new run (removed on a user error)
+    if is_main:
+        if ckpt is not None:
+            # drop metrics lines past the checkpoint (they will be recomputed)
+            rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
+            _atomic_write_bytes(os.path.join(out, METRICS),
+                                lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
+        else:
+            if kind == "restart":
+                print(f"note: {out!r} holds no checkpoint yet: starting its run from update 0", file=sys.stderr)
+            else:
+                wrote = [cfg_path, os.path.join(out, METRICS)]
+            # config first: a run killed in its build or compile can be resumed (from update 0)
+            _atomic_write_bytes(cfg_path, lambda f: f.write(yaml.safe_dump(cfgd, sort_keys=False).encode()))
+            _atomic_write_bytes(os.path.join(out, METRICS), lambda f: None)
+
+    _phase("build")
     t_build = time.perf_counter()
     try:
         tr = T.make_train(cfg, devices)
-    except T.ConfigError as e:
+    except (T.ConfigError, UserError) as e:
+        if is_main:  # a new run that cannot be built leaves nothing behind
+            for path in wrote:
+                if os.path.exists(path):
+                    os.remove(path)
+            if created:  # the folder is this process's own: the lock file goes with it
+                from gtajax.runlock import LOCK
+
+                try:
+                    os.remove(os.path.join(out, LOCK))
+                    os.rmdir(out)
+                except OSError:
+                    pass
         raise UserError(str(e)) from None
 
-    start_update = 0
     window = {k: np.float64(0.0) for k in T.WINDOW_KEYS}
     if ckpt is not None:
         arrays, meta = ckpt
@@ -302,32 +543,27 @@ def run(cfg) -> int:
         for k in T.WINDOW_KEYS:
             if f"window/{k}" in arrays:
                 window[k] = np.float64(arrays[f"window/{k}"])
-        start_update = int(meta["update"])
         if meta.get("devices") != len(devices):
             print(f"warning: checkpoint was written with {meta.get('devices')} devices, resuming on "
                   f"{len(devices)}: the continuation is valid but not bit-identical", file=sys.stderr)
         state = tr.place(state_host)
-        # drop metrics lines past the checkpoint (they will be recomputed)
-        rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
-        if is_main:
-            _atomic_write_bytes(os.path.join(out, METRICS),
-                                lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
-        if start_update >= tr.num_updates:
-            print(f"run in {out!r} is already finished ({start_update} updates)")
-            return 0
     else:
-        if is_main:
-            os.makedirs(out, exist_ok=True)
-            with open(cfg_path + ".tmp", "w") as f:
-                yaml.safe_dump(cfgd, f, sort_keys=False)
-            os.replace(cfg_path + ".tmp", cfg_path)
-            open(os.path.join(out, METRICS), "w").close()
         state = tr.init(jax.random.PRNGKey(cfg.seed))
     build_s = time.perf_counter() - t_build
 
+    _phase("compile")
     t0 = time.perf_counter()
     update = tr.update.lower(state, tr.env_params).compile()
+    all_finite = _all_finite_fn()
     compile_s = time.perf_counter() - t0
+    last_saved = {"update": start_update if ckpt is not None else None}
+
+    def diverged(u, what) -> int:
+        kept = (f"the last good checkpoint (update {last_saved['update']}) is kept" if last_saved["update"] is not None
+                else "no checkpoint had been written yet")
+        print(f"\nerror: training diverged at update {u}: non-finite {what}; stopped without writing a "
+              f"checkpoint; in {out!r} {kept} (a smaller lr or max_grad_norm may help)", file=sys.stderr)
+        return EXIT_DIVERGED
 
     def checkpoint(u, state, finished=False):
         # host_array gathers env shards from every host (a collective: all processes call it)
@@ -339,9 +575,11 @@ def run(cfg) -> int:
                 "num_updates": tr.num_updates, "finished": finished, "devices": len(devices),
                 "config": cfgd, "jax": jax.__version__, "embeddings": "gtajax/env/data/language_table.npz"}
         save_checkpoint(out, arrays, meta)
+        last_saved["update"] = u
 
     interrupt = _Interrupt()
     old_handler = signal.signal(signal.SIGINT, interrupt)
+    _phase("training")
     # test hooks: the process sends itself SIGKILL / SIGINT right after update N (logged and
     # checkpointed as usual), which makes kill-and-resume tests deterministic
     kill_at = int(os.environ.get("GTAJAX_DEBUG_SIGKILL_AT_UPDATE", "0"))
@@ -366,9 +604,15 @@ def run(cfg) -> int:
         for u in range(start_update, tr.num_updates):
             state, m = update(state, tr.env_params)
             m = jax.tree.map(T.host_array, m)
+            done_u = u + 1
+            # a non-finite loss or parameter ends the run here: no log line, no checkpoint
+            bad = [k for k in FINITE_METRICS if k in m and not np.isfinite(np.asarray(m[k])).all()]
+            if bad:
+                return diverged(done_u, "loss statistics (" + ", ".join(bad) + ")")
+            if not bool(T.host_array(all_finite((state.params, state.opt)))):
+                return diverged(done_u, "parameters")
             for k in T.WINDOW_KEYS:
                 window[k] += np.float64(m[k])
-            done_u = u + 1
             steps = done_u * tr.steps_per_update
             if done_u % cfg.log_every == 0 or done_u == tr.num_updates:
                 now = time.perf_counter()
@@ -388,14 +632,15 @@ def run(cfg) -> int:
                 window = {k: np.float64(0.0) for k in T.WINDOW_KEYS}
                 if summ["episodes"]:
                     recent_sr = summ["sr"]
+                ent, kl = float(m["entropy"]), float(m["approx_kl"])
                 if bar is not None:
                     bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={recent_sr:.3f} ask={summ['ask_pct']:.1f}% "
-                                        f"ent={row['entropy']:.2f}", refresh=False)
+                                        f"ent={ent:.2f}", refresh=False)
                 elif is_main:
                     eta = (total - steps) / max(sps, 1e-9)
                     print(f"update {done_u}/{tr.num_updates} steps {_fmt_steps(steps)} sps {sps:,.0f} "
-                          f"sr {recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {row['entropy']:.3f} "
-                          f"kl {row['approx_kl']:.4f} eta {eta / 60:.1f} min", flush=True)
+                          f"sr {recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {ent:.3f} "
+                          f"kl {kl:.4f} eta {eta / 60:.1f} min", flush=True)
             if bar is not None:
                 bar.update(tr.steps_per_update)
             if sigint_at and done_u == sigint_at:
@@ -431,14 +676,25 @@ def main(argv=None) -> int:
     if any(a in ("-h", "--help", "help") for a in argv):
         print_help()
         return 0
+    _PHASE["now"] = "setup"
     try:
-        cfg = parse_config(argv)
+        cfg = resolve_config(argv)
         return run(cfg)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        phase = _PHASE["now"]
+        what = ("the last checkpoint is intact" if phase == "training" else
+                "nothing was trained yet; a run folder it made continues with resume=true")
+        print(f"\ninterrupted (Ctrl-C) during {PHASES.get(phase, phase)}: stopped; {what}", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":
-    _setup_process(sys.argv[1:])
-    sys.exit(main())
+    try:
+        _setup_process(sys.argv[1:])
+        sys.exit(main())
+    except KeyboardInterrupt:  # during the imports of the re-exec'ed process
+        print("\ninterrupted (Ctrl-C) during start-up: stopped", file=sys.stderr)
+        sys.exit(EXIT_INTERRUPTED)

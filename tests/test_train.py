@@ -465,3 +465,270 @@ def test_compile_cache_folder_and_switch(tmp_path):
     mine = tmp_path / "mine"
     assert run(GTAJAX_COMPILE_CACHE=str(on), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(mine)
     assert run(GTAJAX_COMPILE_CACHE="1", XDG_CACHE_HOME=str(tmp_path / "xdg")) == str(tmp_path / "xdg" / "gtajax" / "xla")
+
+
+# ----------------------------------------------------------------------------- issue 23: run folders, faults
+def _copy_run(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("train.lock"))
+    (dst / "config.yaml").write_text((src / "config.yaml").read_text().replace(str(src), str(dst)))
+    return dst
+
+
+def _snapshot(d):
+    return {p.name: p.read_bytes() for p in Path(d).iterdir()}
+
+
+def test_second_training_in_a_locked_folder_is_refused(tmp_path, capsys):
+    """Item 1: while a process holds the run folder (here a child holding its train.lock), a
+    second training there gets one line naming the holder and exit 2, and writes nothing; the
+    holder's SIGKILL releases the lock."""
+    from gtajax.runlock import RunLock
+    from gtajax.train import main
+
+    d = tmp_path / "busy"
+    d.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from gtajax.runlock import RunLock; "
+                               "lock = RunLock(sys.argv[1]).acquire(); print('locked', flush=True); time.sleep(600)", str(d)],
+                              cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = _snapshot(d)
+        rc = main(TINY + [f"out={d}"])
+        assert_user_error(rc, capsys.readouterr().err, "in use", f"pid {holder.pid}")
+        assert _snapshot(d) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    with RunLock(str(d)):  # a killed holder's lock is free
+        pass
+
+
+def test_interrupted_before_the_first_checkpoint_resumes_from_update_0(run_a, tmp_path, capsys):
+    """Items 2, 3 and 10: a run killed in its build or compile left config.yaml, an empty
+    metrics.jsonl and a temporary file of a checkpoint write; ``out=X resume=true`` alone (the
+    README's form) starts it from update 0, removes the stale temporary file and ends exactly
+    where the uninterrupted run does."""
+    from gtajax.train import main
+
+    d = tmp_path / "early"
+    d.mkdir()
+    (d / "config.yaml").write_text((run_a / "config.yaml").read_text().replace(str(run_a), str(d)))
+    (d / "metrics.jsonl").write_text("")
+    (d / "checkpoint.npz.tmp.99999").write_bytes(b"half a checkpoint")
+    assert main([f"out={d}", "resume=true"]) == 0
+    assert "starting its run from update 0" in capsys.readouterr().err
+    pa, pd = load_params(run_a), load_params(d)
+    assert pa.keys() == pd.keys() and all(np.array_equal(pa[k], pd[k]) for k in pa)
+    assert metric_rows(run_a) == metric_rows(d)
+    assert not [p.name for p in d.iterdir() if ".tmp" in p.name]
+
+
+def test_folders_that_are_not_this_run_are_left_alone(run_a, tmp_path, capsys):
+    """Item 2: a folder holding only a metrics.jsonl is not truncated; a run that logged updates
+    but has no checkpoint yet is not restarted without resume=true."""
+    from gtajax.train import main
+
+    d = tmp_path / "foreign"
+    d.mkdir()
+    (d / "metrics.jsonl").write_text('{"update": 1, "mine": true}\n')
+    rc = main(TINY + [f"out={d}"])
+    assert_user_error(rc, capsys.readouterr().err, "metrics.jsonl", "no config.yaml")
+    assert _snapshot(d) == {"metrics.jsonl": b'{"update": 1, "mine": true}\n'}
+    e = tmp_path / "logged"
+    e.mkdir()
+    (e / "config.yaml").write_text((run_a / "config.yaml").read_text().replace(str(run_a), str(e)))
+    (e / "metrics.jsonl").write_text((run_a / "metrics.jsonl").read_text().splitlines()[0] + "\n")
+    before = _snapshot(e)
+    rc = main(TINY + [f"out={e}"])
+    assert_user_error(rc, capsys.readouterr().err, "resume=true", "update 0")
+    assert _snapshot(e) == before
+
+
+def test_resume_reads_the_runs_config(run_a, tmp_path, capsys):
+    """Item 10: ``out=X resume=true`` alone continues the run with its config.yaml (here: it is
+    finished, a no-op); the README's ``curriculum=… out=X resume=true`` too; a key given beside it
+    that differs from the run's is refused in one line; volatile keys may differ."""
+    from gtajax.train import main, resolve_config
+
+    d = _copy_run(run_a, tmp_path / "fb")
+    cfg = resolve_config([f"out={d}", "resume=true"])
+    assert (cfg.total_steps, cfg.num_envs, cfg.kitchens, cfg.out, cfg.resume) == (1024, 8, ["kitchen_06"], str(d), True)
+    assert main([f"out={d}", "resume=true"]) == 0
+    assert "already finished" in capsys.readouterr().out
+    assert main(["curriculum=feedback", f"out={d}", "resume=true", "quiet=false", "checkpoint_every=7"]) == 0
+    rc = main([f"out={d}", "resume=true", "total_steps=2048"])
+    assert_user_error(rc, capsys.readouterr().err, "different run", "total_steps=2048", "1024")
+    # a config.yaml written before a key existed: that key takes its default
+    import yaml
+
+    saved = yaml.safe_load((d / "config.yaml").read_text())
+    saved.pop("stop_bias")
+    (d / "config.yaml").write_text(yaml.safe_dump(saved))
+    assert main([f"out={d}", "resume=true"]) == 0
+
+
+def test_checkpoint_is_one_unit_and_json_is_a_copy(run_a, tmp_path, capsys):
+    """Item 3: checkpoint.json lagging the npz (a kill between the two writes) or corrupt does not
+    mislead anyone: the npz carries its own metadata, readers use it, and the next start rewrites
+    the copy."""
+    from gtajax import checkpoint as C
+    from gtajax.train import main
+
+    d = _copy_run(run_a, tmp_path / "lag")
+    stale = json.loads((d / "checkpoint.json").read_text())
+    stale.update(update=4, finished=False)
+    (d / "checkpoint.json").write_text(json.dumps(stale))
+    assert C.read_meta(str(d))["update"] == 16 and C.read_meta(str(d))["finished"] is True
+    assert main([f"out={d}", "resume=true"]) == 0
+    assert json.loads((d / "checkpoint.json").read_text()) == C.read_meta(str(d))
+    (d / "checkpoint.json").write_text("{ not json")
+    assert main([f"out={d}", "resume=true"]) == 0
+    assert json.loads((d / "checkpoint.json").read_text())["update"] == 16
+
+
+def _nan_run(run_a, dst, value=np.nan):
+    """A copy of run_a whose checkpoint says update 8 of 16 and has ``value`` in one array of its
+    policy (a bias: NaN; the value head's weights: huge and finite, so the value loss overflows)."""
+    from gtajax import checkpoint as C
+
+    d = _copy_run(run_a, dst)
+    with np.load(d / "checkpoint.npz", allow_pickle=False) as z:
+        arrays = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
+    meta = C.read_meta(str(d))
+    names = sorted(k for k in arrays if k.startswith("train/params/"))
+    if np.isnan(value):
+        name = next(k for k in names if k.endswith("/b"))
+        arrays[name] = arrays[name].copy()
+        arrays[name].flat[0] = np.nan
+        payload = {f"state/{k}": v for k, v in arrays.items()}
+        payload["__meta__"] = np.frombuffer(json.dumps(dict(meta, update=8, finished=False)).encode(), np.uint8)
+        np.savez(d / "checkpoint.npz", **payload)  # what a buggy writer could leave (save_checkpoint refuses)
+    else:
+        name = "train/params/v/w"
+        arrays[name] = np.full_like(arrays[name], value)
+        C.save_checkpoint(str(d), arrays, dict(meta, update=8, finished=False))
+    return d, name
+
+
+def test_non_finite_checkpoints_are_refused_and_divergence_stops(run_a, tmp_path, capsys):
+    """Item 4: a checkpoint with one NaN bias is refused by resume, evaluate and replay; an
+    update that turns the parameters or the loss non-finite stops training with one line naming
+    the update, exit 3, and the last good checkpoint untouched."""
+    from gtajax import checkpoint as C
+    from gtajax.cli import UserError
+    from gtajax.evaluate import load_run
+    from gtajax.replay import load_policy
+    from gtajax.train import main
+
+    d, name = _nan_run(run_a, tmp_path / "nan")
+    rc = main([f"out={d}", "resume=true"])
+    assert_user_error(rc, capsys.readouterr().err, "non-finite", name)
+    for load in (load_run, load_policy):
+        with pytest.raises(UserError, match="non-finite"):
+            load(str(d))
+    with pytest.raises(ValueError, match="non-finite"):
+        C.save_checkpoint(str(tmp_path), {"train/params/x": np.array([np.inf])}, {})
+    assert not (tmp_path / "checkpoint.npz").exists()
+
+    h, _ = _nan_run(run_a, tmp_path / "huge", value=3e38)
+    before = (h / "checkpoint.npz").read_bytes()
+    rc = main([f"out={h}", "resume=true"])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert rc == 3 and len(lines) == 1 and "Traceback" not in err, err
+    assert "diverged at update 9" in lines[0] and "update 8" in lines[0], lines[0]
+    assert (h / "checkpoint.npz").read_bytes() == before
+    assert [r["update"] for r in metric_rows(h)] == list(range(1, 9))
+
+
+def test_huge_learning_rate_stops_at_update_1(tmp_path, jax_cache):
+    """Item 4, as reported: lr=1e30 max_grad_norm=1e30 (a new program: one compile) ends at update 1
+    with one line instead of a TypeError from the log line, and writes no checkpoint."""
+    out = tmp_path / "lr"
+    args = [a for a in TINY if not a.startswith("total_steps")] + ["total_steps=64", "lr=1e30",
+                                                                   "max_grad_norm=1e30", f"out={out}"]
+    r = run_cli(args, jax_cache)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 3 and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and "diverged at update 1" in lines[0], r.stderr
+    assert not (out / "checkpoint.npz").exists()
+
+
+def _read_only(folder: Path, cmd: list[str], **env):
+    """Run ``cmd`` with ``folder`` mounted read-only (a private mount namespace); None where this
+    machine cannot make one."""
+    probe = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount --bind {folder} {folder} && "
+                            f"mount -o remount,bind,ro {folder} && ! touch {folder}/.probe"],
+                           capture_output=True, text=True)
+    if probe.returncode != 0:
+        return None
+    import shlex
+
+    script = (f"mount --bind {folder} {folder} && mount -o remount,bind,ro {folder} && exec "
+              + " ".join(shlex.quote(c) for c in cmd))
+    return subprocess.run(["unshare", "-rm", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
+                          timeout=300, env=env or None)
+
+
+def test_unwritable_places_fail_at_once(run_a, tmp_path, jax_cache, capsys):
+    """Item 5: out= on a read-only filesystem (training, resume=true, evaluate out=) fails in one
+    line before any kitchen is built; so does out= under a file."""
+    import time
+
+    from gtajax.train import main
+
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    rc = main(TINY + [f"out={f}/run"])
+    assert_user_error(rc, capsys.readouterr().err, "not a folder")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    d = _copy_run(run_a, ro / "fb")
+    ev = ro / "eval.json"
+    env = _env(jax_cache)
+    cases = [[sys.executable, "-m", "gtajax.train", *TINY, f"out={ro}/new"],
+             [sys.executable, "-m", "gtajax.train", f"out={d}", "resume=true"],
+             [sys.executable, "-m", "gtajax.evaluate", f"run={d}", f"out={ev}", "quiet=true"]]
+    for cmd in cases:
+        t0 = time.perf_counter()
+        r = _read_only(ro, cmd, **env)
+        if r is None:
+            pytest.skip("no read-only mount possible here (unshare)")
+        assert_user_error(r.returncode, r.stderr, "cannot write", "Read-only")
+        assert time.perf_counter() - t0 < 60, cmd  # no kitchen build, no evaluation first
+    assert not (ro / "new").exists() and not ev.exists()
+
+
+@pytest.mark.parametrize("phase", ["build", "compile"])
+def test_ctrl_c_in_the_start_is_one_line(phase, tmp_path, jax_cache):
+    """Item 6: Ctrl-C during the kitchen build or the compile: one line, exit 130, no traceback;
+    the folder then resumes (from update 0: test_interrupted_before_the_first_checkpoint…)."""
+    out = tmp_path / phase
+    r = run_cli(TINY + [f"out={out}"], jax_cache, GTAJAX_DEBUG_SIGINT_AT_PHASE=phase)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and "interrupted" in lines[0] and phase[:6] in lines[0], r.stderr
+    assert (out / "config.yaml").exists() and not (out / "checkpoint.npz").exists()
+
+
+def test_values_are_literal_and_integral_floats_are_ints(run_a, tmp_path):
+    """Item 9: ``${…}`` in a value is text (no interpolation, no environment lookup), str keys keep
+    the text as typed, ``total_steps=1e6`` is 1000000 (``num_steps=1.5`` stays an error), and a
+    run folder whose path has ``${`` in it is evaluated with that path."""
+    from gtajax.cli import UserError
+    from gtajax.evaluate import load_run
+    from gtajax.train import parse_config
+
+    cfg = parse_config(["out=/x/run_${x}", "kitchens=[kitchen_06, '${oc.env:HOME}']", "total_steps=1e6",
+                        "num_envs=2.56e2", "scenes=${oc.env:HOME}", "seed=3"])
+    assert cfg.out == "/x/run_${x}" and cfg.kitchens == ["kitchen_06", "${oc.env:HOME}"]
+    assert cfg.scenes == "${oc.env:HOME}"
+    assert cfg.total_steps == 1_000_000 and isinstance(cfg.total_steps, int) and cfg.num_envs == 256
+    assert parse_config(["out=007", r"out=a\${b}"]).out == r"a\${b}"
+    for bad in (["num_steps=1.5"], ["total_steps=1e400"], ["kitchens=[a, b"]):
+        with pytest.raises(UserError):
+            parse_config(bad)
+    d = _copy_run(run_a, tmp_path / "run_${x}")
+    assert load_run(str(d))[0].out == str(d)
