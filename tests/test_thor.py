@@ -119,6 +119,57 @@ def test_tiny_kitchen_defaults_and_errors(tmp_path):
         thor.thor_kitchen_names(tmp_path, "test")  # FloorPlan21–25 are not there
 
 
+def _copy_kitchen(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True)
+    for n in ("objects.json", "reachable.json"):
+        (dst / n).write_text((src / n).read_text())
+    return dst
+
+
+@needs_thor
+def test_impossible_data_is_rejected(tmp_path):
+    """Issue 23, item 7: an object moved 50 m outside the room, an object with a NaN position, a
+    reachable point at x = 100: one KitchenError naming the file, the object (point) and the
+    bound — instead of a silently identical kitchen or a 102.75 m room."""
+    thor._load_cached.cache_clear()
+    base = json.loads((THOR / "FloorPlan1" / "objects.json").read_text())
+    fridge = next(i for i, o in enumerate(base) if o["objectType"] == "Fridge")
+    cases = []
+    moved = json.loads(json.dumps(base))
+    for k in ("min", "max"):
+        moved[fridge]["aabb"][k][0] += 50.0
+    moved[fridge]["position"][0] += 50.0
+    cases.append(("objects.json", moved, rf"objects\.json: object {fridge} \(Fridge\|.*outside the Floor box"))
+    nan = json.loads(json.dumps(base))
+    nan[fridge]["position"][0] = float("nan")
+    cases.append(("objects.json", nan, rf"objects\.json: object {fridge}: \(Fridge\) position must be three numbers"))
+    high = json.loads(json.dumps(base))
+    high[fridge]["aabb"]["max"][1] += 50.0
+    cases.append(("objects.json", high, rf"object {fridge} \(Fridge.*y \[.*floor top"))
+    reach = json.loads((THOR / "FloorPlan1" / "reachable.json").read_text())
+    cases.append(("reachable.json", reach + [{"x": 100.0, "z": 0.0}],
+                  rf"reachable\.json: point {len(reach)} \(100\.0, 0\.0\) lies outside the Floor box"))
+    for j, (name, data, match) in enumerate(cases):
+        d = _copy_kitchen(THOR / "FloorPlan1", tmp_path / str(j) / "FloorPlan1")
+        (d / name).write_text(json.dumps(data))
+        with pytest.raises(KitchenError, match=match):
+            thor.load_thor_kitchen(d)
+    # without a Floor object: a lone far point is rejected too
+    d = _copy_kitchen(THOR / "FloorPlan1", tmp_path / "nofloor" / "FloorPlan1")
+    (d / "objects.json").write_text(json.dumps([o for o in base if o["objectType"] != "Floor"]))
+    (d / "reachable.json").write_text(json.dumps(reach + [{"x": 100.0, "z": 0.0}]))
+    with pytest.raises(KitchenError, match=r"reachable\.json: the reachable points span"):
+        thor.load_thor_kitchen(d)
+
+
+@needs_thor
+def test_real_kitchens_are_within_the_bounds():
+    """All 30 AI2-THOR kitchens pass the bounds check (no build needed)."""
+    for n in (f"FloorPlan{i}" for i in range(1, 31)):
+        f = THOR / n
+        thor._check_bounds(f, thor._read_objects(f / "objects.json"), thor._reachable_points(f / "reachable.json"))
+
+
 def test_check_command_bad_folder(tmp_path, capsys):
     assert thor_check.main([str(tmp_path / "nope")]) == 2
     out = capsys.readouterr().out.strip().splitlines()

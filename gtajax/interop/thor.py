@@ -51,8 +51,11 @@ bound on the true reachable set).
 to a multiple of 90°); otherwise the reachable cell nearest the reachable cells' centroid (ties:
 smallest ``x``, then ``z``), yaw 0.
 
-Errors (missing files, malformed JSON, a start off the grid) raise ``KitchenError`` naming the
-file.
+Errors (missing files, malformed JSON, a start off the grid, non-finite numbers) raise
+``KitchenError`` naming the file.  So does impossible data (``_check_bounds``): a reachable point
+outside the ``Floor`` box or far from every other point, an object whose box lies outside the
+Floor box (x/z, with ``OBJECT_TOL`` of slack) or far below or above the floor — the message names
+the file, the object (or point) and the bound it breaks.
 """
 
 from __future__ import annotations
@@ -80,6 +83,12 @@ MIN_WALL_GAP = 1  # at least this many cells between a reachable cell and an out
 MAX_SHIFT = 0.35  # movable furniture may be shifted this far (metres) to clear reachable cells
 MAX_BRIDGE = 2  # free unlisted cells opened at most to join a small component of reachable cells
 WALL_DEPTH = 2  # free unlisted cells ≥ this many cells from the reachable set become wall
+# bounds of possible data (_check_bounds), metres
+REACH_TOL = 0.5  # a reachable point may lie this far outside the Floor box
+OBJECT_TOL = 1.0  # an object's box may reach this far (x/z) beyond the Floor box
+OBJECT_BELOW, OBJECT_ABOVE = 0.5, 4.0  # an object's box stays within floor top − 0.5 … + 4.0
+ISOLATED = 2.0  # a reachable point has another one at most this far away
+MAX_SPAN = 25.0  # without a Floor object: the reachable points' box is at most this wide
 DEFAULT_HEIGHT = 2.5  # minimal ceiling height, metres (else 0.1 m above the tallest object)
 MAX_HEIGHT = 3.5  # ceiling height cap, metres
 MIN_SIZE = 0.06  # objects whose largest side is smaller are dropped, metres
@@ -194,6 +203,8 @@ def _read_objects(path: Path) -> list[dict]:
             raise KitchenError(f"THOR kitchen file {path}: object {i} ({o['objectType']}): missing 'aabb' {{min, max}}")
         lo = _vec3(path, i, box["min"], "aabb.min")
         hi = _vec3(path, i, box["max"], "aabb.max")
+        if o.get("position") is not None:
+            _vec3(path, i, o["position"], f"({o['objectType']}) position")
         if any(h < l for l, h in zip(lo, hi)):
             raise KitchenError(f"THOR kitchen file {path}: object {i} ({o['objectType']}): aabb max < min")
         out.append({"type": o["objectType"], "lo": lo, "hi": hi, "pickupable": bool(o.get("pickupable", False)),
@@ -202,6 +213,13 @@ def _read_objects(path: Path) -> list[dict]:
 
 
 def _read_reachable(path: Path) -> np.ndarray:
+    """int [R, 2]: the unique grid points (multiples of 0.25 m) of a ``reachable.json``."""
+    return np.unique(np.asarray([(int(round(x / CELL)), int(round(z / CELL))) for _, x, z in _reachable_points(path)],
+                                np.int64), axis=0)
+
+
+def _reachable_points(path: Path) -> list[tuple[int, float, float]]:
+    """``(index in the file, x, z)`` of every point of a ``reachable.json``, validated."""
     raw = _read_json(path)
     if not isinstance(raw, list) or not raw:
         raise KitchenError(f"THOR kitchen file {path}: expected a non-empty list of grid points")
@@ -218,8 +236,60 @@ def _read_reachable(path: Path) -> np.ndarray:
         gx, gz = x / CELL, z / CELL
         if abs(gx - round(gx)) > 0.02 or abs(gz - round(gz)) > 0.02:
             raise KitchenError(f"THOR kitchen file {path}: point {i} ({x}, {z}) is not on the 0.25 m grid")
-        pts.append((int(round(gx)), int(round(gz))))
-    return np.unique(np.asarray(pts, np.int64), axis=0)
+        pts.append((i, float(x), float(z)))
+    return pts
+
+
+def _span_text(lo, hi, tol):
+    return f"x [{lo[0] - tol:.2f}, {hi[0] + tol:.2f}], z [{lo[1] - tol:.2f}, {hi[1] + tol:.2f}] m"
+
+
+def _check_bounds(folder: Path, objs: list[dict], pts: list[tuple[int, float, float]]) -> None:
+    """Reject impossible data (``KitchenError`` naming the file, the object or point, and the
+    bound): every reachable point inside the ``Floor`` box (± ``REACH_TOL``), none of them
+    farther than ``ISOLATED`` from every other one, every object's box inside the Floor box
+    (± ``OBJECT_TOL`` in x/z; ``OBJECT_BELOW`` below and ``OBJECT_ABOVE`` above the floor top).
+    Without a Floor object the room is the reachable points' box, at most ``MAX_SPAN`` wide.
+    (AI2-THOR's 30 kitchens: points 0 m outside their Floor box, nearest neighbours ≤ 0.75 m,
+    objects ≤ 0.43 m beyond it and −0.06 … 2.82 m about the floor top.)"""
+    ofile, rfile = folder / "objects.json", folder / "reachable.json"
+    P = np.asarray([(x, z) for _, x, z in pts], np.float64)
+    floors = [o for o in objs if o["type"] == "Floor"]
+    if floors:
+        flo, fhi = _bbox([(o["lo"], o["hi"]) for o in floors])
+        lo, hi, top = (flo[0], flo[2]), (fhi[0], fhi[2]), fhi[1]
+        where = f"the Floor box of {ofile.name}"
+        for i, x, z in pts:
+            if not (lo[0] - REACH_TOL <= x <= hi[0] + REACH_TOL and lo[1] - REACH_TOL <= z <= hi[1] + REACH_TOL):
+                raise KitchenError(f"THOR kitchen file {rfile}: point {i} ({x}, {z}) lies outside {where}: "
+                                   f"{_span_text(lo, hi, REACH_TOL)}")
+    else:
+        lo, hi, top = tuple(P.min(axis=0)), tuple(P.max(axis=0)), 0.0
+        where = "the reachable points' box (no Floor object)"
+        if max(hi[0] - lo[0], hi[1] - lo[1]) > MAX_SPAN:
+            raise KitchenError(f"THOR kitchen file {rfile}: the reachable points span x [{lo[0]}, {hi[0]}], z "
+                               f"[{lo[1]}, {hi[1]}] m, more than {MAX_SPAN} m (no Floor object bounds them)")
+    if len(P) > 1:
+        for j in range(len(P)):  # a point far from all others is not part of a room
+            d = np.sqrt(((P - P[j]) ** 2).sum(axis=1))
+            d[j] = np.inf
+            if d.min() > ISOLATED:
+                i, x, z = pts[j]
+                raise KitchenError(f"THOR kitchen file {rfile}: point {i} ({x}, {z}) is {d.min():.2f} m from every "
+                                   f"other reachable point (at most {ISOLATED} m allowed)")
+    tol = OBJECT_TOL if floors else OBJECT_TOL + CLIP_MARGIN
+    for i, o in enumerate(objs):
+        if o["type"] == "Floor":
+            continue
+        olo, ohi = o["lo"], o["hi"]
+        inside = (lo[0] - tol <= olo[0] and ohi[0] <= hi[0] + tol and lo[1] - tol <= olo[2] and ohi[2] <= hi[1] + tol)
+        if not inside:
+            raise KitchenError(f"THOR kitchen file {ofile}: object {i} ({o['id']}): its box x [{olo[0]}, {ohi[0]}], "
+                               f"z [{olo[2]}, {ohi[2]}] m lies outside {where}: {_span_text(lo, hi, tol)}")
+        if floors and not (top - OBJECT_BELOW <= olo[1] and ohi[1] <= top + OBJECT_ABOVE):
+            raise KitchenError(f"THOR kitchen file {ofile}: object {i} ({o['id']}): its box y [{olo[1]}, {ohi[1]}] m "
+                               f"lies outside {top - OBJECT_BELOW:.2f} … {top + OBJECT_ABOVE:.2f} m (the floor top "
+                               f"{top:.2f} − {OBJECT_BELOW} / + {OBJECT_ABOVE} m)")
 
 
 def _scene_number(name: str) -> int | None:
@@ -736,7 +806,10 @@ def _load_cached(folder_s: str, split: str | None, kerbs: bool) -> KitchenSpec:
     folder = Path(folder_s)
     name = folder.name
     objs = _read_objects(folder / "objects.json")
-    reach_world = _read_reachable(folder / "reachable.json")
+    pts = _reachable_points(folder / "reachable.json")
+    _check_bounds(folder, objs, pts)
+    reach_world = np.unique(np.asarray([(int(round(x / CELL)), int(round(z / CELL))) for _, x, z in pts], np.int64),
+                            axis=0)
     poses = _start_poses(folder)
     number = _scene_number(name)
 
