@@ -8,6 +8,10 @@ table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not me
 Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
 gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end).
 
+A benchmark that measured nothing (its JSON missing; peers: every peer skipped, not installed)
+is named on stderr; when none of the benchmarks asked for measured anything the run fails with
+one line naming what is missing (exit 2), after the summary is written.
+
 Each benchmark runs its standard size (the whole suite took 15 min here on 2026-12-17): train at the default
 configuration only (``python -m benchmarks.bench_train`` alone sweeps 512–2048 envs), render
 without its env-variant processes (``python -m benchmarks.bench_render`` alone runs them).
@@ -158,6 +162,22 @@ def _scaling_lines(sc: dict) -> str:
     return "\n".join(lines)
 
 
+def unmeasured(name: str, out: Path) -> str | None:
+    """Why benchmark ``name`` measured nothing in ``out`` (None when it has figures): its JSON is
+    missing, or (peers) every peer was skipped — a report of nothing is an error, not a result."""
+    files = [f"{label}.json" for _, label in TRAIN_RUNS] if name == "train" else [f"{name}.json"]
+    missing = [f for f in files if not (out / f).exists()]
+    if missing:
+        return f"{name}: no {', '.join(missing)} written"
+    if name == "peers":
+        rows = (_load(out, "peers") or {}).get("rows", [])
+        if not any(r.get("steps_per_s") for r in rows):
+            why = sorted({f"{r['peer'].split()[0]} {r['skipped']}" for r in rows if r.get("skipped")})
+            return ("peers: nothing measured (" + ("; ".join(why) or "no rows") +
+                    "); install them with pip install -e \".[bench]\"")
+    return None
+
+
 def main(argv=None) -> int:
     return run_cli(__doc__, DEFAULTS, argv, _run)
 
@@ -182,7 +202,14 @@ def _run(a: dict) -> int:
     sc = summary["figures"].get("scaling")
     if sc:
         print(_scaling_lines(sc))
-    return 0 if all(t["exit"] == 0 for t in timings) else 1
+    if any(t["exit"] != 0 for t in timings):
+        return 1
+    empty = [w for w in (unmeasured(n, out) for n in names) if w]
+    if empty and len(empty) == len(names):  # the report would report nothing
+        raise UserError("; ".join(empty))
+    for w in empty:
+        print(f"note: {w}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":

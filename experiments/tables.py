@@ -12,7 +12,9 @@ Keys: ``table`` (1, 2, 3, 4 or all), ``seeds`` (default 3), ``total_steps`` (def
 ``episodes`` (per kitchen and object, default 100), ``runs`` (folder of the runs, default
 ``experiments/runs``), ``results`` (default ``experiments/results``), ``train_args`` (extra
 ``key=value`` pairs for training, space separated), ``only_report`` (write the tables from what
-exists, train nothing).
+exists, train nothing).  A table with nothing in it (no run, no archived report for any of its
+methods) is an error, one line naming what is missing (exit 2); cells without a report are
+listed on stderr and shown as –.
 
 Run folders are not committed; every evaluation report a table uses is archived (without its
 per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json`` and its run's
@@ -47,11 +49,13 @@ def _run_dir(a, method, seed):
 
 
 def _finished(run_dir) -> bool:
-    meta = os.path.join(run_dir, "checkpoint.json")
-    if not os.path.exists(meta):
-        return False
-    with open(meta) as f:
-        return bool(json.load(f).get("finished"))
+    """Whether the run's checkpoint says it finished — read from ``checkpoint.npz`` itself (the
+    metadata inside it; ``checkpoint.json`` is only a copy that a kill can leave behind).  A
+    corrupt checkpoint is a ``UserError`` naming it."""
+    from gtajax.checkpoint import read_meta
+
+    meta = read_meta(run_dir)
+    return bool(meta and meta.get("finished"))
 
 
 def _sh(cmd: list[str]) -> None:
@@ -69,8 +73,8 @@ def ensure_run(a, method, seed) -> str:
         raise FileNotFoundError(d)
     cmd = [sys.executable, "-m", "gtajax.train", f"curriculum={method}", f"seed={seed}",
            f"total_steps={a['total_steps']}", f"out={d}", "quiet=true", *a["train_args"].split()]
-    if os.path.exists(os.path.join(d, "checkpoint.npz")):
-        cmd.append("resume=true")
+    if any(os.path.exists(os.path.join(d, n)) for n in ("checkpoint.npz", "config.yaml")):
+        cmd.append("resume=true")  # also a run stopped before its first checkpoint (from update 0)
     _sh(cmd)
     return d
 
@@ -92,8 +96,13 @@ def _archived_report(a, method, seed, noise=False) -> dict | None:
 def _matching(path, want) -> dict | None:
     if not os.path.exists(path):
         return None
-    with open(path) as f:
-        rep = json.load(f)
+    try:
+        with open(path) as f:
+            rep = json.load(f)
+    except (OSError, ValueError) as e:
+        raise UserError(f"unreadable evaluation report {path}: {type(e).__name__}; delete it to re-evaluate") from None
+    if not isinstance(rep, dict) or not isinstance(rep.get("results"), list):
+        raise UserError(f"{path} is not an evaluation report; delete it to re-evaluate")
     if not all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
         return None
     return rep if made_by_pool(rep) else None
@@ -197,22 +206,18 @@ def _archive_training(a, method, seed, run_dir) -> None:
             os.replace(out + ".tmp", out)
 
 
-def collect(a, methods, noise_for=()):
+def collect(a, methods, noise_for=(), missing=None):
+    """``{method: [report per seed found]}``; the (method, seed) pairs without a report are
+    appended to ``missing`` when given."""
     reps = {}
-    for m in methods:
-        reps[m] = []
+    for key, m, noise in [(m, m, False) for m in methods] + [(m + "+noise", m, True) for m in noise_for]:
+        reps[key] = []
         for s in range(a["seeds"]):
             try:
-                reps[m].append(_report(a, m, s))
+                reps[key].append(_report(a, m, s, noise=noise))
             except FileNotFoundError:
-                pass
-    for m in noise_for:
-        reps[m + "+noise"] = []
-        for s in range(a["seeds"]):
-            try:
-                reps[m + "+noise"].append(_report(a, m, s, noise=True))
-            except FileNotFoundError:
-                pass
+                if missing is not None:
+                    missing.append(f"{key} s{s}")
     return reps
 
 
@@ -300,11 +305,25 @@ def _run(a: dict, argv: list[str]) -> int:
     tables = (1, 2, 3, 4) if a["table"] == "all" else (int(a["table"]),) if a["table"] in ("1", "2", "3", "4") else None
     if not tables:
         raise UserError(f"table={a['table']!r}; allowed: 1, 2, 3, 4, all")
+    for k in ("seeds", "episodes", "total_steps"):
+        if a[k] <= 0:
+            raise UserError(f"{k} must be a positive integer, got {a[k]}")
     cmd = "python -m experiments.tables " + " ".join(argv)
-    os.makedirs(a["results"], exist_ok=True)
     t0 = time.time()
-    for n in tables:
-        reps = collect(a, TABLE_METHODS[n], noise_for=("feedback",) if n == 4 else ())
+    collected = {}
+    for n in tables:  # everything first: a table with nothing in it is an error, before any is written
+        missing: list[str] = []
+        reps = collect(a, TABLE_METHODS[n], noise_for=("feedback",) if n == 4 else (), missing=missing)
+        if not any(reps.values()):
+            raise UserError(f"table {n} would be empty: no finished run in runs={a['runs']!r} and no archived "
+                            f"report in {os.path.join(a['results'], 'evals')!r} for {', '.join(reps)} "
+                            f"(seeds 0-{a['seeds'] - 1}, episodes={a['episodes']})" +
+                            ("; run without only_report=true to train and evaluate them" if a["only_report"] else ""))
+        if missing:
+            print(f"note: table {n} has no report for {', '.join(missing)} (shown as –)", file=sys.stderr)
+        collected[n] = reps
+    os.makedirs(a["results"], exist_ok=True)
+    for n, reps in collected.items():
         lines, data = {1: table1, 2: table2, 3: table3, 4: table4}[n](a, reps, cmd)
         md = os.path.join(a["results"], f"table{n}.md")
         with open(md, "w") as f:

@@ -244,7 +244,10 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
     run = tmp_path / "runs" / "feedback-s0"
     run.mkdir(parents=True)
-    (run / "checkpoint.json").write_text(json.dumps({"finished": True}))
+    from gtajax import checkpoint as C  # the tables read the npz's own metadata
+
+    C.save_checkpoint(str(run), {"train/params/w": np.zeros(2, np.float32)},
+                      {"format": C.FORMAT, "update": 1, "finished": True, "config": {}})
     (run / "metrics.jsonl").write_text('{"update": 1, "sr": 0.5}\n')
     (run / "config.yaml").write_text("curriculum: feedback\n")
     rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 0.3,
