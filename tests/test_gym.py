@@ -106,8 +106,8 @@ def test_truncation_at_max_steps_and_info(seg_env):
         assert truncated is (t == MAX_STEPS)
         for k in ("uncertainty", "uncertainty_initial", "success", "spl", "lambda_after", "cell"):
             assert isinstance(info[k], np.generic), k
-        assert ("episode" in info) is (t == MAX_STEPS)
-    ep = info["episode"]
+        assert ("episode_metrics" in info) is (t == MAX_STEPS) and "episode" not in info
+    ep = info["episode_metrics"]
     assert int(ep["length"]) == MAX_STEPS and not ep["success"] and ep["spl"] == 0.0
     assert info["uncertainty"] == ep["lambda_final"] and info["uncertainty_initial"] == ep["lambda0"]
     # no auto-reset: the returned observation is the terminal one (12 left turns: the start yaw)
@@ -122,7 +122,7 @@ def test_stop_terminates(seg_env):
     assert terminated is True and truncated is False
     assert obs["prev_action"] == 5  # the terminal view, not a fresh episode
     assert reward == pytest.approx(10.0 - 0.01 if info["success"] else -0.01)
-    assert "episode" in info and int(info["episode"]["length"]) == 1
+    assert "episode_metrics" in info and int(info["episode_metrics"]["length"]) == 1
 
 
 def test_reset_seed_determinism(seg_env):
@@ -252,7 +252,7 @@ def test_vector_final_obs_is_terminal_view(vec_env):
     assert info["_final_obs"].all() and info["_final_info"].all()
     assert all(fo["prev_action"] == 1 for fo in info["final_obs"])  # the old episode's last view
     assert (obs["prev_action"] == 7).all()  # the returned obs are the new episodes' first views
-    assert (info["final_info"]["episode"]["length"] == MAX_STEPS).all()
+    assert (info["final_info"]["episode_metrics"]["length"] == MAX_STEPS).all()
     assert not info["_success"].any()  # step-only keys are absent at top level for reset sub-envs
     assert info["_uncertainty"].all()  # reset info keys are present (the fresh episodes' λ₀)
     np.testing.assert_array_equal(info["uncertainty"], info["uncertainty_initial"])
@@ -288,3 +288,54 @@ def test_register_idempotent_and_import_light():
     code = ("import sys, gtajax, gymnasium; assert 'gtajax/ObjectNav-v0' in gymnasium.registry; "
             "bad = [m for m in ('jax', 'brax', 'gtajax.env.core') if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ---------------------------------------------------------------------------- gymnasium's own wrappers
+def test_record_episode_statistics_single_env(seg_env):
+    """Issue 23, item 12: gymnasium.wrappers.RecordEpisodeStatistics (CleanRL's default) on the
+    single env: info["episode"] is the wrapper's (r, l, t), gtajax's record is episode_metrics."""
+    from gymnasium.wrappers import RecordEpisodeStatistics
+
+    env = RecordEpisodeStatistics(seg_env)
+    env.reset(seed=4)
+    total = 0.0
+    for t in range(1, MAX_STEPS + 1):
+        _, r, term, trunc, info = env.step(1)
+        total += r
+    assert trunc and set(info["episode"]) == {"r", "l", "t"}
+    assert int(info["episode"]["l"]) == MAX_STEPS == int(info["episode_metrics"]["length"])
+    assert float(info["episode"]["r"]) == pytest.approx(total)
+    assert len(env.length_queue) == 1
+
+
+@pytest.mark.parametrize("mode", ["default (SAME_STEP)", "sync (NEXT_STEP)"])
+def test_vector_wrappers_in_both_autoreset_modes(mode):
+    """gymnasium.wrappers.vector.RecordEpisodeStatistics over make_vec's default (our vector env,
+    SAME_STEP) and vectorization_mode="sync" (SyncVectorEnv, NEXT_STEP): the same episodes of 12
+    left turns are counted, with their lengths, in both — though the NEXT_STEP stream has one
+    extra reset step per episode (reward 0, the action ignored), as the module docstring says."""
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    sync = mode.startswith("sync")
+    kwargs = {"vectorization_mode": "sync"} if sync else {}
+    env = RecordEpisodeStatistics(gymnasium.make_vec(ENV_ID, num_envs=2, feedback="segmentation", teacher=1.0,
+                                                     **KW, **kwargs))
+    assert env.env.metadata["autoreset_mode"] == (AutoresetMode.NEXT_STEP if sync else AutoresetMode.SAME_STEP)
+    env.reset(seed=0)
+    ends, rewards_after_end = [], []
+    prev_done = np.zeros(2, bool)
+    for t in range(2 * MAX_STEPS + 1):
+        _, r, term, trunc, info = env.step(np.ones(2, np.int64))
+        rewards_after_end += list(r[prev_done])
+        done = term | trunc
+        if done.any():
+            assert info["_episode"].tolist() == done.tolist()
+            ends.append((t, info["episode"]["l"][done].tolist()))
+            key = "episode_metrics"
+            got = info[key]["length"] if sync else info["final_info"][key]["length"]
+            assert (np.asarray(got)[done] == MAX_STEPS).all()
+        prev_done = done
+    # SAME_STEP: episodes end at calls 12 and 24; NEXT_STEP: at 12 and 25 (call 13 was the reset)
+    assert ends == ([(11, [12, 12]), (24, [12, 12])] if sync else [(11, [12, 12]), (23, [12, 12])])
+    assert (rewards_after_end == [0.0, 0.0]) if sync else all(x != 0.0 for x in rewards_after_end)
+    env.close()

@@ -40,8 +40,22 @@ Actions: ``Discrete(6)`` (feedback ``none``) or ``Discrete(7)`` (with Ask), numb
 
 Info: every key of the core step's info as a numpy scalar (``uncertainty`` is λ after the step,
 ``uncertainty_initial`` λ₀, ``success``, ``terminated``, ``truncated``, …) plus ``spl`` (0 unless
-the step ended the episode with a success); at the end of an episode also ``episode`` (the core's
-episode metrics, numpy scalars).  ``reset`` returns ``uncertainty``, ``uncertainty_initial``,
+the step ended the episode with a success); at the end of an episode also ``episode_metrics`` (the
+core's episode record, numpy scalars: success, SPL, length, asks, λ₀, …).  ``episode`` and
+``_episode`` are left free for gymnasium's own ``RecordEpisodeStatistics`` (CleanRL's default
+wrapper: ``info["episode"]["r"/"l"/"t"]``), and the vector env's top-level info holds neither.
+
+Vector modes.  ``gymnasium.make_vec(ENV_ID, num_envs=n)`` (the default ``vector_entry_point``)
+gives :class:`ObjectNavVectorEnv`, **SAME_STEP** auto-reset: the step that ends a sub-env's episode
+already returns its next episode's first observation (the terminal one in ``info["final_obs"]``).
+``vectorization_mode="sync"`` gives gymnasium's ``SyncVectorEnv`` over :class:`ObjectNavGymEnv`,
+whose default is **NEXT_STEP**: the ending step returns the terminal observation, and the *next*
+``step`` resets that sub-env, ignores its action and returns reward 0 with
+``terminated = truncated = False``.  So the same actions give different streams in the two modes
+(a NEXT_STEP run spends one extra call per episode); ``SyncVectorEnv(…,
+autoreset_mode=AutoresetMode.SAME_STEP)`` matches the default exactly.  gymnasium's vector
+wrappers read the mode from ``metadata["autoreset_mode"]``, so ``RecordEpisodeStatistics`` counts
+episodes right in both.  ``reset`` returns ``uncertainty``, ``uncertainty_initial``,
 ``target_visible``, ``cell``, ``yaw``, ``pitch``.
 
 Randomness.  Each (sub-)environment owns a JAX key.  ``reset(seed=s)`` sets it to
@@ -69,6 +83,7 @@ from gymnasium import spaces
 
 ENV_ID = "gtajax/ObjectNav-v0"
 DEPTH_MAX = 32.768  # > packed.DEPTH_MAX_UNITS / DEPTH_SCALE = 32.767 m
+EPISODE_KEY = "episode_metrics"  # the core's episode record; "episode" is left to gymnasium's wrappers
 RESET_INFO_KEYS = ("uncertainty", "uncertainty_initial", "target_visible", "cell", "yaw", "pitch")
 
 
@@ -318,8 +333,9 @@ class ObjectNavGymEnv(gymnasium.Env):
             self._key, self._state, np.int32(action), self.params)
         obs, reward, done, info = jax.device_get((obs, reward, done, info))
         info = _np_info(info)
-        if not done:
-            del info["episode"]
+        ep = info.pop("episode")
+        if done:  # under our own key: "episode" is gymnasium's (RecordEpisodeStatistics writes it)
+            info[EPISODE_KEY] = ep
         self._done = bool(done)
         self._rgb = np.asarray(obs["rgb"])
         return (_gym_obs(obs, batched=False), float(reward), bool(info["terminated"]),
@@ -417,8 +433,9 @@ class ObjectNavVectorEnv(gymnasium.vector.VectorEnv):
 
         # top level: the step's info, except the reset info where a sub-env finished
         top: dict[str, Any] = {}
+        info[EPISODE_KEY] = info.pop("episode")
         for k, v in info.items():
-            if k == "episode":
+            if k == EPISODE_KEY:
                 continue
             if k in rinfo:
                 top[k] = np.where(done.reshape(done.shape + (1,) * (np.ndim(v) - 1)), rinfo[k], v)
@@ -429,7 +446,7 @@ class ObjectNavVectorEnv(gymnasium.vector.VectorEnv):
         if done.any():
             final_info = {}
             for k, v in info.items():
-                if k == "episode":
+                if k == EPISODE_KEY:
                     final_info[k] = {kk: np.array(vv) for kk, vv in v.items()}
                     final_info[k].update({f"_{kk}": done.copy() for kk in v})
                 else:
