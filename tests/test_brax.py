@@ -93,3 +93,40 @@ def test_rest_of_gtajax_does_not_import_brax():
     code = ("import sys, gtajax, gtajax.interop.gym, gtajax.env.core; "
             "assert 'brax' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_step_keeps_wrapper_keys(base):
+    """Keys a wrapper put in state.metrics / state.info survive step (EvalWrapper adds "reward"),
+    so a scan over the wrapped step sees one pytree; traced with eval_shape (nothing compiled)."""
+    state = jax.eval_shape(base.reset, jax.random.PRNGKey(0))
+    state = state.replace(metrics=dict(state.metrics, reward=state.reward),
+                          info=dict(state.info, mine=jax.ShapeDtypeStruct((3,), jnp.float32)))
+    out = jax.eval_shape(base.step, state, jax.ShapeDtypeStruct((), jnp.int32))
+    assert jax.tree_util.tree_structure(out.metrics) == jax.tree_util.tree_structure(state.metrics)
+    assert set(out.info) == set(state.info)
+
+
+def test_brax_ppo_trains_on_the_adapter():
+    """Issue 23, item 11: brax's own trainer, brax.training.agents.ppo.train, runs two
+    iterations (training and its EvalWrapper evaluation) on the adapter — with JAX's removed
+    device_put_replicated restored by gtajax.interop.brax_env (see its docstring)."""
+    from brax.training.agents.ppo import train as ppo
+
+    assert hasattr(jax, "device_put_replicated")
+    env = ObjectNavBraxEnv(feedback="segmentation", teacher=1.0, resolution=16, kitchens=("kitchen_06",),
+                           max_steps=MAX_STEPS)
+    progress = []
+    make_policy, params, metrics = ppo.train(
+        env, num_timesteps=64, episode_length=MAX_STEPS, num_envs=4, batch_size=4, num_minibatches=1,
+        unroll_length=4, num_updates_per_batch=1, num_evals=2, num_eval_envs=4, learning_rate=1e-3, seed=0,
+        progress_fn=lambda step, m: progress.append((step, dict(m))))
+    assert [s for s, _ in progress] == [0, 64]
+    m = progress[-1][1]
+    for k in ("eval/episode_reward", "eval/episode_success", "eval/episode_spl", "eval/avg_episode_length"):
+        assert k in m and np.isfinite(float(m[k])), k
+    # the trained policy acts: a continuous vector whose argmax is the discrete action
+    policy = make_policy(params, deterministic=True)
+    state = env.reset(jax.random.PRNGKey(1))
+    action, _ = policy(state.obs, jax.random.PRNGKey(2))
+    assert action.shape == (env.action_size,)
+    assert 0 <= int(env._action(action)) < env.action_size

@@ -29,8 +29,26 @@ keys periodically).  The per-env JAX key lives in ``state.info["rng"]`` (the wra
 restore ``info``), so the noisy-feedback noise keeps varying across the replayed episodes.
 
 Actions: ``action_size`` is the number of actions (6, or 7 with Ask).  ``step`` takes either an
-integer action id (shape ``()`` or ``(1,)``), or a float vector of length ``action_size`` (logits
-or one-hot; its argmax is taken), which is what Brax's continuous-action tooling passes.
+integer action id (shape ``()`` or ``(1,)``), or a float vector of length ``action_size``.  The
+float vector is how a discrete env meets Brax's trainers, whose policies are continuous (PPO's
+tanh-squashed Gaussian in [−1, 1]^action_size): the mapping is explicit and fixed — **the action
+taken is the argmax of the vector**, one score per action (ties: the lowest id; a one-hot or a
+vector of logits name their action).  So ``brax.training.agents.ppo.train`` learns a score per
+action; its log-probabilities are those of the continuous vector, not of the discrete action.
+
+Brax's own trainer (tested: ``brax.training.agents.ppo.train`` for a couple of iterations, with
+its ``EvalWrapper``)::
+
+    from brax.training.agents.ppo import train as ppo
+    env = ObjectNavBraxEnv(feedback="segmentation", teacher=1.0, resolution=16, max_steps=100)
+    make_policy, params, metrics = ppo.train(env, num_timesteps=…, episode_length=env.episode_length,
+                                             num_envs=…, batch_size=…, …)
+
+Every brax release (0.9 … 0.14.2, the newest) calls ``jax.device_put_replicated``, which the JAX
+this project needs (0.10) no longer has; importing this module puts it back
+(:func:`patch_jax_for_brax`, a no-op on a JAX that has it).  ``step`` keeps every key of
+``state.metrics`` and ``state.info`` that a wrapper added (as brax's envs do), so ``EvalWrapper``'s
+scan sees the same pytree in and out.
 
 Observations (``obs_mode``):
 
@@ -60,6 +78,35 @@ from brax.envs.base import Env, State
 from gtajax.interop.gym import core_env, core_step_no_reset, make_config
 
 _METRICS = ("success", "spl", "asks", "invalid_action")
+
+
+def _device_put_replicated(x, devices):
+    """``jax.device_put_replicated`` as it was before JAX removed it: every leaf stacked
+    ``len(devices)`` times along a new leading axis, one slice on each device."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devices = list(devices)
+    sharding = NamedSharding(Mesh(devices, ("d",)), PartitionSpec("d"))
+
+    def one(v):
+        v = jnp.asarray(v)
+        shards = [jax.device_put(v[None], d) for d in devices]
+        return jax.make_array_from_single_device_arrays((len(devices),) + v.shape, sharding, shards)
+
+    return jax.tree.map(one, x)
+
+
+def patch_jax_for_brax() -> bool:
+    """Give JAX back ``jax.device_put_replicated`` (removed in the JAX this project needs; every
+    brax release's ``ppo.train`` calls it) so that brax's own trainers run.  Returns whether
+    anything was patched (nothing where JAX still has it).  Called by importing this module."""
+    if hasattr(jax, "device_put_replicated"):
+        return False
+    jax.device_put_replicated = _device_put_replicated
+    return True
+
+
+patch_jax_for_brax()
 
 
 class ObjectNavBraxEnv(Env):
@@ -172,12 +219,15 @@ class ObjectNavBraxEnv(Env):
         obs, es, reward, _, info = core_step_no_reset(
             self.core, sub, state.pipeline_state, self._action(action), self.params)
         f = jnp.float32
-        metrics = {
+        # every key a wrapper added (EvalWrapper's "reward", …) is kept, as brax's own envs do:
+        # a scan over the step needs the same pytree in and out
+        metrics = dict(state.metrics)
+        metrics.update({
             "success": info["success"].astype(f),
             "spl": info["episode"]["spl"].astype(f),
             "asks": info["asked"].astype(f),
             "invalid_action": info["invalid_action"].astype(f),
-        }
+        })
         new_info = dict(state.info)
         new_info.update(rng=rng, uncertainty=info["uncertainty"].astype(f),
                         uncertainty_initial=info["uncertainty_initial"].astype(f),
