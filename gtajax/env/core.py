@@ -389,6 +389,9 @@ class ObjectNavEnv:
             "yaw": yaw,
             "pitch": pitch,
             "target_near": near,
+            # what Stop would have given in the state this action was taken in (the policy's
+            # auxiliary Stop-success target, learn/policy.py)
+            "stop_would_succeed": state.target_visible & near,
             "target_slot_in_view": vis[target_slot],
             "lambda_before": lam_before,
             "lambda_after": lam_after,

@@ -102,6 +102,9 @@ class PolicyConfig:
     """The encoder file ('' = the shipped ``learn/data/perception-<image_size>.npz``)."""
     perception_merge: int = 32
     """Output channels of the trainable 2x2 merge over the gated feature map."""
+    stop_head: bool = False
+    """An auxiliary head on the backbone predicting whether Stop would succeed now (trained
+    by a supervised loss beside PPO's, learn/trainer.py ``stop_aux_coef``)."""
 
     def __post_init__(self):
         if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
@@ -190,6 +193,8 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
     params["pi"] = dense_init(next(keys), n, cfg.num_actions, gain=0.01)
     params["pi"]["b"] = params["pi"]["b"].at[5].set(cfg.stop_bias)  # 5 = Stop (env.core.STOP)
     params["v"] = dense_init(next(keys), n, 1, gain=1.0)
+    if cfg.stop_head:
+        params["stop"] = dense_init(next(keys), n, 1, gain=0.01)
     return params
 
 
@@ -425,10 +430,16 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
     return jnp.concatenate(feats, axis=-1)
 
 
-def heads(params, h):
-    """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
+def backbone(params, h):
+    """The shared ReLU backbone after the GRU."""
     for i in range(len(params["backbone"])):
         h = relu(dense_apply(params["backbone"][f"layer{i}"], h))
+    return h
+
+
+def heads(params, h):
+    """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
+    h = backbone(params, h)
     return dense_apply(params["pi"], h), dense_apply(params["v"], h)[..., 0]
 
 
@@ -445,12 +456,13 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     return logits, value, h
 
 
-def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets):
+def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_stop: bool = False):
     """Sequences for the PPO update: ``obs_seq`` leaves ``[T, B, ...]``, ``hidden0 [B, H]``
     (the state before step 0), ``resets [T, B]``.
 
     Returns ``(logits [T, B, A], values [T, B], hidden_T [B, H])``, identical to calling
-    :func:`apply_policy` T times. The encoder, the GRU input projection and the heads run
+    :func:`apply_policy` T times; ``with_stop`` appends the auxiliary Stop-success logits
+    ``[T, B]`` (``cfg.stop_head``). The encoder, the GRU input projection and the heads run
     on all T*B rows at once; only the recurrent matmul is scanned.
     """
     t, b = resets.shape
@@ -465,7 +477,10 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets):
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    logits, values = heads(params, hs)
+    z = backbone(params, hs)
+    logits, values = dense_apply(params["pi"], z), dense_apply(params["v"], z)[..., 0]
+    if with_stop:
+        return logits, values, h_last, dense_apply(params["stop"], z)[..., 0]
     return logits, values, h_last
 
 

@@ -128,6 +128,8 @@ class TrainConfig:
                                  "frozen ResNet analogue) instead of the trainable encoder/encoder_patches CNN")
     perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
+    stop_aux_coef: float = _f(0.0, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
+                                   "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
     out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = _f(False, "plain log lines instead of the progress bar")
@@ -225,6 +227,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             perception=bool(cfg.perception),
             perception_path=str(cfg.perception_path),
             perception_merge=int(cfg.perception_merge),
+            stop_head=cfg.stop_aux_coef > 0,
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
@@ -460,6 +463,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
             acc = jax.tree.map(jnp.add, acc, s)
             tr = {"obs": dict(cobs, percept=pobs["percept"]) if pcfg.perception else cobs, "reset": reset, "action": action, "logp": logp, "value": value,
                   "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
+            if pcfg.stop_head:
+                tr["stop_ok"] = info["stop_would_succeed"]
             return (env_state2, compact_obs(obs2, feedback), hidden_new, dm, acc), tr
 
         carry0 = (state.env_state, state.obs, state.hidden, state.reset, zero_sums())
@@ -475,8 +480,15 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
 
     def loss_fn(params, mb, eparams):
         obs = policy_obs(mb["obs"], eparams.embeddings, pcfg)
-        logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
-        return ppo_loss_from_outputs(logits, values, mb, loss_cfg)
+        if not pcfg.stop_head:
+            logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
+            return ppo_loss_from_outputs(logits, values, mb, loss_cfg)
+        logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"],
+                                                         with_stop=True)
+        loss, aux = ppo_loss_from_outputs(logits, values, mb, loss_cfg)
+        y = mb["stop_ok"].astype(F32)
+        bce = -jnp.mean(y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
+        return loss + cfg.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
@@ -492,6 +504,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         data = {"obs": obs, "reset": traj["reset"], "actions": traj["action"],
                 "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
                 "returns": ret}
+        if pcfg.stop_head:
+            data["stop_ok"] = traj["stop_ok"]
         h0 = traj["hidden0"]
 
         def minibatch(carry, mb):
@@ -555,6 +569,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     traj_specs = {"obs": traj_spec, "reset": traj_spec, "action": traj_spec, "logp": traj_spec,
                   "value": traj_spec, "reward": traj_spec, "done": traj_spec, "uncertainty": traj_spec,
                   "last_value": P(AXIS), "hidden0": P(AXIS), "learn_key": P()}
+    if pcfg.stop_head:
+        traj_specs["stop_ok"] = traj_spec
 
     def smap(f, in_specs, out_specs):
         return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
