@@ -330,7 +330,8 @@ def read_metrics(out: str) -> list[dict]:
 def _inspect(cfg, cfgd) -> tuple[str, object]:
     """What the run folder allows (read-only): ``("fresh", None)`` a new run; ``("restart",
     None)`` this run's config and no checkpoint (interrupted before its first one, or never
-    trained): start from update 0; ``("resume", (arrays, meta))``.  ``UserError`` otherwise."""
+    trained): start from update 0; ``("replace", None)`` another run's config that never logged
+    an update: overwrite it; ``("resume", (arrays, meta))``.  ``UserError`` otherwise."""
     out = cfg.out
     cfg_path, ck_path, m_path = (os.path.join(out, n) for n in (CONFIG, CHECKPOINT, METRICS))
     has_cfg, has_ck = os.path.exists(cfg_path), os.path.exists(ck_path)
@@ -363,7 +364,7 @@ def _inspect(cfg, cfgd) -> tuple[str, object]:
                 raise UserError(f"{out!r} already holds this run ({logged} updates logged, no checkpoint yet); "
                                 "pass resume=true to start it over from update 0, or choose another out")
             raise UserError(f"{differs}; choose another out")
-        return "restart", None  # a config that never trained: nothing to lose
+        return ("restart" if same else "replace"), None  # a config that never trained: nothing to lose
     if os.path.exists(m_path) and os.path.getsize(m_path) > 0:
         raise UserError(f"{out!r} holds a {METRICS} but no {CONFIG}: not a run gtajax wrote; choose another out "
                         "(nothing was changed)")
@@ -507,6 +508,8 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
         else:
             if kind == "restart":
                 print(f"note: {out!r} holds no checkpoint yet: starting its run from update 0", file=sys.stderr)
+            elif kind == "replace":
+                print(f"note: replacing the {CONFIG} of a run in {out!r} that never trained", file=sys.stderr)
             else:
                 wrote = [cfg_path, os.path.join(out, METRICS)]
             # config first: a run killed in its build or compile can be resumed (from update 0)

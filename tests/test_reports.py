@@ -109,3 +109,16 @@ def test_bench_run_reports_missing_peers(tmp_path, monkeypatch, capsys):
     assert "note: peers: nothing measured" in capsys.readouterr().err
     rows[0]["steps_per_s"] = 1e6
     assert bench_run.main(["only=peers", f"out={tmp_path}"]) == 0
+
+
+def test_ctrl_c_in_a_key_value_command_is_one_line(monkeypatch, capsys):
+    """Item 6 for evaluate (and every run_cli command): Ctrl-C is one line and exit 130."""
+    from gtajax import evaluate
+
+    def interrupted(a):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluate, "_run", interrupted)
+    assert evaluate.main(["run=x"]) == 130
+    err = capsys.readouterr().err
+    assert [ln for ln in err.splitlines() if ln.strip()] == ["interrupted (Ctrl-C): stopped; nothing was written"]

@@ -544,6 +544,9 @@ def test_folders_that_are_not_this_run_are_left_alone(run_a, tmp_path, capsys):
     rc = main(TINY + [f"out={e}"])
     assert_user_error(rc, capsys.readouterr().err, "resume=true", "update 0")
     assert _snapshot(e) == before
+    # a crash in the first updates (before the first checkpoint): resume=true starts over from 0
+    assert main([f"out={e}", "resume=true"]) == 0
+    assert metric_rows(e) == metric_rows(run_a)
 
 
 def test_resume_reads_the_runs_config(run_a, tmp_path, capsys):
@@ -732,3 +735,24 @@ def test_values_are_literal_and_integral_floats_are_ints(run_a, tmp_path):
             parse_config(bad)
     d = _copy_run(run_a, tmp_path / "run_${x}")
     assert load_run(str(d))[0].out == str(d)
+
+
+def test_a_config_that_never_trained_is_replaced(run_a, tmp_path, capsys, monkeypatch):
+    """Item 2: a fresh start into a folder whose (other) config never logged an update — a start
+    killed in its build — writes its own config instead of a dead end (stopped here by Ctrl-C as
+    the build begins: nothing is compiled; in process)."""
+    import yaml
+
+    from gtajax.train import main
+
+    d = tmp_path / "never"
+    d.mkdir()
+    other = yaml.safe_load((run_a / "config.yaml").read_text())
+    other.update(seed=5, out=str(d))
+    (d / "config.yaml").write_text(yaml.safe_dump(other))
+    (d / "metrics.jsonl").write_text("")
+    monkeypatch.setenv("GTAJAX_DEBUG_SIGINT_AT_PHASE", "build")
+    assert main(TINY + [f"out={d}"]) == 130
+    err = capsys.readouterr().err
+    assert "replacing the config.yaml" in err and "interrupted (Ctrl-C) during the kitchen build" in err
+    assert yaml.safe_load((d / "config.yaml").read_text())["seed"] == 0
