@@ -134,13 +134,15 @@ def test_shipped_encoder_and_its_figures():
 
 
 def test_ppo_keeps_the_encoder_frozen(tiny_encoder):
-    """One PPO update: the frozen weights are bit-identical, the rest of the policy moves, and the
-    features the rollout stored are the encoder's features of the stored frames."""
+    """One PPO update: the frozen weights are bit-identical, the rest of the policy (and the
+    auxiliary Stop head) moves, and the features the rollout stored are the encoder's features of
+    the stored frames."""
     from gtajax.learn import trainer as T
     from gtajax.learn.policy import percept
 
-    cfg = T.TrainConfig(curriculum="feedback", num_envs=4, num_steps=4, num_minibatches=2, resolution=16,
-                        kitchens=["kitchen_06"], total_steps=64, perception=True, perception_path=tiny_encoder)
+    cfg = T.TrainConfig(curriculum="feedback", num_envs=8, num_steps=8, num_minibatches=2, resolution=16,
+                        kitchens=["kitchen_06"], total_steps=64, perception=True, perception_path=tiny_encoder,
+                        stop_aux_coef=0.5)
     tr = T.make_train(cfg, devices=jax.devices()[:1])
     state = tr.init(jax.random.PRNGKey(0))
     pp_file, _, _ = P.load(tiny_encoder, 16)
@@ -148,14 +150,21 @@ def test_ppo_keeps_the_encoder_frozen(tiny_encoder):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     before = jax.tree.map(np.asarray, state.params)
     s1, traj, _ = tr.rollout(state, tr.env_params)
-    np.testing.assert_array_equal(
+    np.testing.assert_allclose(  # equal up to float summation order (another batch shape)
         np.asarray(traj["obs"]["percept"]),
-        np.asarray(jax.vmap(lambda px: percept(state.params, px))(traj["obs"]["pixels"])))
+        np.asarray(jax.vmap(lambda px: percept(state.params, px))(traj["obs"]["pixels"])), rtol=1e-5, atol=1e-5)
     after, _ = tr.learn(s1, traj, tr.env_params)
     after = jax.tree.map(np.asarray, after.params)
     for a, b in zip(jax.tree.leaves(before["perception"]), jax.tree.leaves(after["perception"])):
         np.testing.assert_array_equal(a, b)
-    moved = [not np.array_equal(a, b) for k in ("encoder", "gru", "pi")
+    # the auxiliary Stop target is what a Stop really gets: where the agent stopped, it was
+    # rewarded exactly where the target said it would succeed
+    from gtajax.env.core import STOP
+
+    stopped = np.asarray(traj["action"]) == STOP
+    assert stopped.any()
+    np.testing.assert_array_equal(np.asarray(traj["stop_ok"])[stopped], np.asarray(traj["reward"])[stopped] > 0)
+    moved = [not np.array_equal(a, b) for k in ("encoder", "gru", "pi", "stop")
              for a, b in zip(jax.tree.leaves(before[k]), jax.tree.leaves(after[k]))]
     assert any(moved)
 

@@ -105,6 +105,9 @@ class PolicyConfig:
     stop_head: bool = False
     """An auxiliary head on the backbone predicting whether Stop would succeed now (trained
     by a supervised loss beside PPO's, learn/trainer.py ``stop_aux_coef``)."""
+    stop_gate: bool = False
+    """Add the Stop head's log-odds (without its gradient) to the Stop logit: the policy stops
+    where it believes Stop succeeds, and PPO learns the rest on top (needs ``stop_head``)."""
 
     def __post_init__(self):
         if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
@@ -437,10 +440,18 @@ def backbone(params, h):
     return h
 
 
-def heads(params, h):
+def heads(params, h, stop_gate: bool = False):
     """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
-    h = backbone(params, h)
-    return dense_apply(params["pi"], h), dense_apply(params["v"], h)[..., 0]
+    return _heads_from(params, backbone(params, h), stop_gate)[:2]
+
+
+def _heads_from(params, z, stop_gate: bool):
+    """Policy logits, value and (with a Stop head) the Stop-success logit from the backbone's ``z``."""
+    logits, value = dense_apply(params["pi"], z), dense_apply(params["v"], z)[..., 0]
+    stop = dense_apply(params["stop"], z)[..., 0] if "stop" in params else None
+    if stop_gate:
+        logits = logits.at[..., 5].add(jax.lax.stop_gradient(stop))  # 5 = Stop (env.core.STOP)
+    return logits, value, stop
 
 
 # ----------------------------------------------------------------------------- apply
@@ -452,7 +463,7 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     """
     x = gru_inputs(params, cfg, obs, reset)
     h = gru_lib.gru_apply(params["gru"], x, hidden, reset)
-    logits, value = heads(params, h)
+    logits, value = heads(params, h, cfg.stop_gate)
     return logits, value, h
 
 
@@ -477,10 +488,9 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    z = backbone(params, hs)
-    logits, values = dense_apply(params["pi"], z), dense_apply(params["v"], z)[..., 0]
+    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_gate)
     if with_stop:
-        return logits, values, h_last, dense_apply(params["stop"], z)[..., 0]
+        return logits, values, h_last, stop
     return logits, values, h_last
 
 

@@ -130,6 +130,8 @@ class TrainConfig:
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
     stop_aux_coef: float = _f(0.0, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
+    stop_gate: bool = _f(False, "add that head's log-odds to the Stop logit (no gradient through it): Stop where "
+                                "success is believed likely (needs stop_aux_coef > 0)")
     out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = _f(False, "plain log lines instead of the progress bar")
@@ -184,6 +186,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.num_envs * cfg.num_steps > cfg.total_steps:
         raise ConfigError(f"total_steps={cfg.total_steps} is less than one update "
                           f"(num_envs*num_steps = {cfg.num_envs * cfg.num_steps})")
+    if cfg.stop_gate and not cfg.stop_aux_coef > 0:
+        raise ConfigError("stop_gate=true needs the Stop head: set stop_aux_coef > 0 (e.g. 0.5)")
     if len(cfg.encoder) != len(cfg.encoder_patches) or not cfg.encoder:
         raise ConfigError(f"encoder {list(cfg.encoder)} and encoder_patches {list(cfg.encoder_patches)} "
                           "must be non-empty lists of equal length")
@@ -228,6 +232,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             perception_path=str(cfg.perception_path),
             perception_merge=int(cfg.perception_merge),
             stop_head=cfg.stop_aux_coef > 0,
+            stop_gate=bool(cfg.stop_gate),
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
