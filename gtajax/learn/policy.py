@@ -106,8 +106,13 @@ class PolicyConfig:
     """An auxiliary head on the backbone predicting whether Stop would succeed now (trained
     by a supervised loss beside PPO's, learn/trainer.py ``stop_aux_coef``)."""
     stop_gate: bool = False
-    """Add the Stop head's log-odds (without its gradient) to the Stop logit: the policy stops
-    where it believes Stop succeeds, and PPO learns the rest on top (needs ``stop_head``)."""
+    """The Stop decision belongs to the Stop head (needs ``stop_head``): the agent stops with
+    probability ``sigmoid(stop_sharpness * stop_logit)`` and otherwise takes a navigation (or Ask)
+    action from the policy's softmax over the other actions. No PPO gradient reaches the Stop
+    probability, so the policy cannot learn to give up by stopping; the head learns by its own
+    supervised loss when Stop would succeed."""
+    stop_sharpness: float = 2.0
+    """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
 
     def __post_init__(self):
         if len(self.encoder_patches) != len(self.encoder_channels) or not self.encoder_patches:
@@ -198,6 +203,8 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
     params["v"] = dense_init(next(keys), n, 1, gain=1.0)
     if cfg.stop_head:
         params["stop"] = dense_init(next(keys), n, 1, gain=0.01)
+        # a low prior: about 1 % of a random walk's states are ones where Stop succeeds
+        params["stop"]["b"] = jnp.full((1,), -4.0, F32)
     return params
 
 
@@ -440,18 +447,28 @@ def backbone(params, h):
     return h
 
 
-def heads(params, h, stop_gate: bool = False):
+def heads(params, h, stop_gate: float | bool = False):
     """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
     return _heads_from(params, backbone(params, h), stop_gate)[:2]
 
 
-def _heads_from(params, z, stop_gate: bool):
+def _heads_from(params, z, stop_gate: float | bool):
     """Policy logits, value and (with a Stop head) the Stop-success logit from the backbone's ``z``."""
     logits, value = dense_apply(params["pi"], z), dense_apply(params["v"], z)[..., 0]
     stop = dense_apply(params["stop"], z)[..., 0] if "stop" in params else None
-    if stop_gate:
-        logits = logits.at[..., 5].add(jax.lax.stop_gradient(stop))  # 5 = Stop (env.core.STOP)
+    if stop_gate is not False:
+        logits = gated_stop_logits(logits, jax.lax.stop_gradient(stop), float(stop_gate))
     return logits, value, stop
+
+
+def gated_stop_logits(logits, stop_logit, sharpness: float):
+    """Logits of the two-stage choice: Stop with ``p = sigmoid(sharpness * stop_logit)``, else an
+    action of ``softmax(logits without Stop)``: ``log p`` at Stop, ``log(1 - p) + log_softmax`` of
+    the others elsewhere (a normalised categorical, so sampling and PPO's ratios need nothing else)."""
+    s = sharpness * stop_logit
+    others = logits.at[..., 5].set(-1e9)  # 5 = Stop (env.core.STOP); finite: no inf in the gradients
+    out = jax.nn.log_softmax(others, axis=-1) + jax.nn.log_sigmoid(-s)[..., None]
+    return out.at[..., 5].set(jax.nn.log_sigmoid(s))
 
 
 # ----------------------------------------------------------------------------- apply
@@ -463,7 +480,7 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     """
     x = gru_inputs(params, cfg, obs, reset)
     h = gru_lib.gru_apply(params["gru"], x, hidden, reset)
-    logits, value = heads(params, h, cfg.stop_gate)
+    logits, value = heads(params, h, cfg.stop_sharpness if cfg.stop_gate else False)
     return logits, value, h
 
 
@@ -488,7 +505,7 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_gate)
+    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_sharpness if cfg.stop_gate else False)
     if with_stop:
         return logits, values, h_last, stop
     return logits, values, h_last

@@ -130,8 +130,10 @@ class TrainConfig:
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
     stop_aux_coef: float = _f(0.0, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
-    stop_gate: bool = _f(False, "add that head's log-odds to the Stop logit (no gradient through it): Stop where "
-                                "success is believed likely (needs stop_aux_coef > 0)")
+    stop_gate: bool = _f(False, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
+                                "* its logit), else a policy action over the others; PPO cannot learn to give up "
+                                "by stopping (needs stop_aux_coef > 0)")
+    stop_sharpness: float = _f(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
     out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = _f(False, "plain log lines instead of the progress bar")
@@ -233,6 +235,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             perception_merge=int(cfg.perception_merge),
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
+            stop_sharpness=float(cfg.stop_sharpness),
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
