@@ -12,6 +12,9 @@ On by default in ``$XDG_CACHE_HOME/gtajax/xla`` (``~/.cache/gtajax/xla``).
 a ``JAX_COMPILATION_CACHE_DIR`` set by the user is left as it is.  The benchmarks do not enable it
 (compile time is one of their figures); the tests turn it off (``tests/conftest.py``).  JAX treats
 the folder as trusted code: keep it private.
+
+The built kitchens have their own cache beside it, ``~/.cache/gtajax/banks``
+(:mod:`gtajax.bank_cache`, ``GTAJAX_BANK_CACHE``).
 """
 
 from __future__ import annotations
@@ -21,15 +24,27 @@ import os
 MIN_COMPILE_SECONDS = 0.2  # programs that compile faster are not worth a file
 
 
-def cache_dir() -> str | None:
-    """The folder the commands cache compiled programs in, or None when the cache is off."""
-    choice = os.environ.get("GTAJAX_COMPILE_CACHE", "")
+def cache_base() -> str:
+    """``$XDG_CACHE_HOME/gtajax`` (``~/.cache/gtajax``): where gtajax's caches live by default."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "gtajax")
+
+
+def folder_from_env(variable: str, default_name: str) -> str | None:
+    """A cache folder chosen by an environment variable: ``0``/``false``/``no``/``off`` → None
+    (off), empty or ``1``/``true``/``yes``/``on`` → ``cache_base()/default_name``, anything else
+    is the folder itself (``~`` expanded, made absolute)."""
+    choice = os.environ.get(variable, "").strip()
     if choice.lower() in ("0", "false", "no", "off"):
         return None
     if choice and choice.lower() not in ("1", "true", "yes", "on"):
         return os.path.abspath(os.path.expanduser(choice))
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "gtajax", "xla")
+    return os.path.join(cache_base(), default_name)
+
+
+def cache_dir() -> str | None:
+    """The folder the commands cache compiled programs in, or None when the cache is off."""
+    return folder_from_env("GTAJAX_COMPILE_CACHE", "xla")
 
 
 def enable() -> str | None:

@@ -11,6 +11,9 @@
 - the geodesic distance from *every* cell to the nearest success cell, per slot and category
   (the optional distance-reduction reward shaping of AllenAct's ObjectNav configs);
 - the per-pose cache of the static render (depth and packed colour+class per pixel).
+
+``build_scene`` always builds; :func:`gtajax.bank_cache.cached_scene` (what the bank uses) reads
+the same scene from the disk cache where a valid entry exists, bit for bit.
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ class Scene:
     static: StaticTables
     cache_depth: jax.Array | None  # float32 [N·16, P]
     cache_rgbc: jax.Array | None  # uint32 [N·16, P]
-    build_seconds: float = 0.0
+    build_seconds: float = 0.0  # seconds to build it (or to read it from the bank cache)
+    from_cache: bool = False  # read from the bank cache (gtajax.bank_cache), not built here
 
     @property
     def name(self) -> str:

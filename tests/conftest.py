@@ -3,7 +3,9 @@
 Compiling and building scenes dominates test time, so every kitchen/scene is built ONCE per
 session and shared: use ``synthetic_scene_16`` / ``synthetic_scene_32`` for the small
 hand-made kitchen, or the ``scenes`` factory (``scenes("kitchen_01", 16)``) for any kitchen
-(name, path or ``Kitchen``) at any resolution, memoised for the session.
+(name, path or ``Kitchen``) at any resolution, memoised for the session.  Built kitchens are
+also kept in a per-session bank cache folder (``GTAJAX_BANK_CACHE``, below) that every test file,
+xdist worker and subprocess shares.
 """
 
 from __future__ import annotations
@@ -16,6 +18,26 @@ import pytest
 # in tests, for every subprocess too: tests must not write to the home directory.  Tests that
 # share compiles between processes name their own per-session folder (test_train's jax_cache).
 os.environ["GTAJAX_COMPILE_CACHE"] = "0"
+
+# The cache of built kitchens (gtajax.bank_cache, ~/.cache/gtajax/banks by default) points at one
+# temporary folder per test session instead, shared by the xdist workers and every subprocess
+# (they inherit the environment), so each kitchen is built once per session and resolution
+# across all test files.  The process that made the folder removes it at the end.
+_BANKS_OWNER = "GTAJAX_TEST_BANK_CACHE"
+if os.environ.get(_BANKS_OWNER) and os.environ.get("GTAJAX_BANK_CACHE") == os.environ[_BANKS_OWNER]:
+    _made_banks = None  # a worker of a session whose controller made the folder
+else:
+    import tempfile
+
+    _made_banks = tempfile.mkdtemp(prefix="gtajax-test-banks-")
+    os.environ["GTAJAX_BANK_CACHE"] = os.environ[_BANKS_OWNER] = _made_banks
+
+
+def pytest_unconfigure(config):
+    if _made_banks is not None:
+        import shutil
+
+        shutil.rmtree(_made_banks, ignore_errors=True)
 
 from gtajax.world.materials import BUILTIN_MATERIALS
 from gtajax.world.spec import Box, KitchenSpec
@@ -76,7 +98,7 @@ def scenes():
 
     ``kitchen`` is a built-in name, a file path or a ``Kitchen``; unloadable kitchens raise.
     """
-    from gtajax.scene import build_scene
+    from gtajax.bank_cache import cached_scene
     from gtajax.world.kitchen import Kitchen, load_kitchen
 
     memo: dict = {}
@@ -85,7 +107,8 @@ def scenes():
         k = kitchen if isinstance(kitchen, Kitchen) else load_kitchen(kitchen)
         key = (id(k), resolution)
         if key not in memo:
-            memo[key] = (k, build_scene(k, resolution))  # keep k alive so id() stays unique
+            # from the session's bank cache (bit-identical to build_scene): shared across files
+            memo[key] = (k, cached_scene(k, resolution))  # keep k alive so id() stays unique
         return memo[key][1]
 
     return get

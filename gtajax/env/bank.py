@@ -1,13 +1,15 @@
 """A bank of kitchens stacked into fixed-shape device arrays, so mixed batches vmap.
 
 Poses of all kitchens are numbered globally (``pose = pose_offset[k] + cell·16 + yaw·4 +
-pitch``), cells likewise; slots are padded to ``S_max`` with a mask.  The bank is an argument of
+pitch``), cells likewise; slots are padded to ``S_max`` with a mask.  Each kitchen's scene
+comes from the disk cache of built kitchens where it holds one (:mod:`gtajax.bank_cache`).  The bank is an argument of
 the jitted step (a pytree), never a closure constant: hundreds of MB of cache must not be baked
 into the compiled program.
 """
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import jax
@@ -43,8 +45,38 @@ def split_bank(split: str, kitchens, scenes: str, resolution: int) -> tuple[Bank
     return build_bank(list(kitchens) or split_kitchens(split, scenes), resolution)
 
 
-def build_bank(kitchens: list, resolution: int) -> tuple[Bank, list[Scene]]:
-    scenes = [k if isinstance(k, Scene) else build_scene(k, resolution) for k in kitchens]
+def build_scenes(kitchens: list, resolution: int, disk_cache: bool = True) -> list[Scene]:
+    """The scenes of ``kitchens`` (``Scene`` s are taken as they are), from the bank cache
+    (:mod:`gtajax.bank_cache`) where ``disk_cache``, with progress over the kitchens
+    (:mod:`gtajax.progress`: a bar on a terminal, plain lines in the commands' quiet mode)."""
+    from gtajax import bank_cache, progress
+
+    folder = bank_cache.cache_dir() if disk_cache else None
+    where = f"bank cache {folder}" if folder else "bank cache off"
+    progress.say(f"kitchens: {len(kitchens)} at {resolution} px ({where})")
+    scenes, built, t0 = [], 0, time.perf_counter()
+    with progress.task("kitchens", total=len(kitchens), unit="kitchen") as task:
+        for k in kitchens:
+            if isinstance(k, Scene):
+                s = k
+            elif folder is not None:
+                s = bank_cache.cached_scene(k, resolution, folder=folder)
+            else:
+                s = build_scene(k, resolution)
+            built += not s.from_cache
+            how = "from the cache" if s.from_cache else "built"
+            task.advance(f"{s.name} {how} in {s.build_seconds:.1f}s", postfix=f"{s.name} {how}")
+            scenes.append(s)
+    progress.say(f"kitchens: {len(scenes)} ready in {time.perf_counter() - t0:.1f}s "
+                 f"({built} built, {len(scenes) - built} from the cache)")
+    return scenes
+
+
+def build_bank(kitchens: list, resolution: int, disk_cache: bool = True) -> tuple[Bank, list[Scene]]:
+    """The bank of ``kitchens`` (names, paths, specs, ``Kitchen`` s or ``Scene`` s) at
+    ``resolution``; each kitchen's scene from the bank cache where ``disk_cache`` (see
+    :func:`build_scenes`)."""
+    scenes = build_scenes(list(kitchens), resolution, disk_cache)
     for s in scenes:
         if len(s.slots) < NUM_CATEGORIES:
             raise KitchenError(f"kitchen {s.name} has {len(s.slots)} slots; at least {NUM_CATEGORIES} are needed")
