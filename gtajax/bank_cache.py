@@ -16,7 +16,9 @@ this cache and builds only what is missing.
   derives it (``gtajax/world``, ``gtajax/render``, ``gtajax/scene.py``, ``gtajax/env/bank.py``,
   ``gtajax/uncertainty.py``, this module), the JAX, jaxlib and NumPy versions, the backend and
   device kind and the ``XLA_FLAGS`` (other than the host device count).  Any change there is
-  another key: the old entry is never read again (and is removed when the new one is written).
+  another key: the old entry is never read again (when a new one is written, the two most
+  recently used entries of other keys of that kitchen stay — another backend, another checkout —
+  and older ones are removed).
 - Entry: one ``<kitchen>-<res>px-<key>.npz`` (``np.savez``, read with ``allow_pickle=False``: no
   pickles) holding the scene's arrays, the key and a SHA-256 over every array's name, dtype,
   shape and bytes.  An entry that cannot be read, is of another key, lacks an array, has
@@ -52,6 +54,7 @@ CODE = ("world", "render", "scene.py", "env/bank.py", "uncertainty.py", "bank_ca
 ARRAYS = ("cams", "slots", "visible", "success_cells", "success_by_category", "shortest", "goal_distance",
           "table", "cache_depth", "cache_rgbc")
 TMP_MAX_AGE = 3600.0  # seconds: older temporary files are left-overs of killed writers
+KEEP_OTHERS = 2  # entries of other keys kept per kitchen and resolution (most recently used)
 
 
 def cache_dir() -> str | None:
@@ -190,17 +193,24 @@ def write_entry(path: str, key: str, arrays: dict) -> bool:
 
 
 def _prune(path: str, kitchen, resolution: int) -> None:
-    """Remove this kitchen's entries of other keys (older code or versions) and temporary files
-    of killed writers."""
+    """Keep, besides ``path``, the ``KEEP_OTHERS`` most recently used entries of this kitchen and
+    resolution under other keys (another backend, a checkout of other code); remove older ones
+    and the temporary files of killed writers."""
     folder = os.path.dirname(path)
     now = time.time()
+    others = []
     for other in glob.glob(os.path.join(glob.escape(folder), glob.escape(_stem(kitchen, resolution)) + "-*")):
         try:
             if other.endswith(".tmp"):
                 if now - os.path.getmtime(other) > TMP_MAX_AGE:
                     os.remove(other)
             elif other != path and other.endswith(".npz"):
-                os.remove(other)
+                others.append((os.path.getmtime(other), other))
+        except OSError:
+            pass
+    for _, other in sorted(others, reverse=True)[KEEP_OTHERS:]:
+        try:
+            os.remove(other)
         except OSError:
             pass
 
@@ -240,6 +250,10 @@ def cached_scene(kitchen, resolution: int = 32, folder: str | None = None):
     path = os.path.join(folder, f"{_stem(kitchen, resolution)}-{key[:32]}.npz")
     arrays = read_entry(path, key, kitchen, resolution)
     if arrays is not None:
+        try:
+            os.utime(path)  # used now: the last to be pruned
+        except OSError:
+            pass
         return _scene_from(kitchen, resolution, arrays, time.perf_counter() - t0)
     scene = build_scene(kitchen, resolution)
     if write_entry(path, key, _scene_arrays(scene)):

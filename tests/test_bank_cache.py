@@ -94,16 +94,21 @@ def test_a_corrupt_entry_is_rebuilt_and_replaced(built):
     bad[mid:mid + 64] = bytes(255 - b for b in bad[mid:mid + 64])
     with open(path, "wb") as f:
         f.write(bytes(bad))
-    stale = os.path.join(folder, f"{BC._stem(k, RES)}-{'0' * 32}.npz")  # an entry of older code
-    with open(stale, "wb") as f:
-        f.write(b"old")
+    # entries of other keys (older code, another backend): the two most recently used stay
+    stale = [os.path.join(folder, f"{BC._stem(k, RES)}-{str(i) * 32}.npz") for i in range(3)]
+    for i, p in enumerate(stale):
+        with open(p, "wb") as f:
+            f.write(b"old")
+        os.utime(p, (1e9 + i, 1e9 + i))
     assert BC.read_entry(path, key, k, RES) is None
     s = BC.cached_scene(k, RES, folder=folder)
     assert not s.from_cache
     _same_scene(s, built["fresh"])
     assert open(path, "rb").read() == good  # replaced by a valid entry (the same bytes)
     assert BC.read_entry(path, key, k, RES) is not None
-    assert not os.path.exists(stale)  # the other key's entry of this kitchen was removed
+    assert not os.path.exists(stale[0]) and os.path.exists(stale[1]) and os.path.exists(stale[2])
+    for p in stale[1:]:
+        os.remove(p)
     assert sorted(os.listdir(folder)) == [os.path.basename(path)]  # no temporary file left
 
 
