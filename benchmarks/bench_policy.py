@@ -9,7 +9,7 @@ fwd+bwd   : ``value_and_grad`` of the PPO loss over a minibatch of B samples lai
 
 Prints a table and writes benchmarks/results/policy.json: medians and bests over repeats
 after compile (the best is the steadier figure when other jobs share the 2 cores).
-Try ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (PERFORMANCE_NOTES.md) for large batches.
+Try ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (docs/performance_notes.md) for large batches.
 """
 from __future__ import annotations
 

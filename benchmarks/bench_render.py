@@ -9,7 +9,7 @@ ablations (cached, batch 4096): gather only; compose 1 object; 7 objects without
 one-off: ``build_scene`` seconds and cache MB per kitchen; process peak RSS.
 env variants (separate processes): ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` and
          ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` with the batch split over the two
-         devices by ``jax.shard_map`` (PERFORMANCE_NOTES.md).
+         devices by ``jax.shard_map`` (docs/performance_notes.md).
 
     python benchmarks/bench_render.py              # full run (several minutes on 2 cores)
     python benchmarks/bench_render.py --devices 1  # the hot path on one XLA device only

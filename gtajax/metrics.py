@@ -1,4 +1,4 @@
-"""The paper's numbers from finished-episode records, in pure JAX (paper §IV-A, DESIGN.md §5).
+"""The paper's numbers from finished-episode records, in pure JAX (paper §IV-A, docs/design.md §5).
 
 ``info["episode"]`` of the env step holds one record per environment (valid where ``done``).
 ``aggregate(records, mask)`` reduces any batch of them — a rollout ``[T, B]``, an evaluation

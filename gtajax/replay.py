@@ -441,7 +441,7 @@ def _final_frame(env, params, scene, prev: StepRecord, state, info):
                               np.int32(state.placement.colour[target]), np.asarray(centre, np.float32),
                               np.asarray(scene.cams[cell], np.float32), mask)
         feedback = language.load_language_table().sentences[int(idx)]
-    # Φ: the env's update (DESIGN.md §4) from the pose the action landed on, the env's action kind
+    # Φ: the env's update (docs/design.md §4) from the pose the action landed on, the env's action kind
     kind = int(info["action_kind"])
     pose = (cell * camera.NUM_YAWS + yaw) * camera.NUM_PITCHES + pitch
     phi = _phi_update(prev.phi, np.int32(kind), scene.visible[pose], np.asarray(scene.slots, np.float32),

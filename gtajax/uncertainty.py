@@ -1,4 +1,4 @@
-"""The paper's uncertainty map Φ and uncertainty λ (paper §III-D, DESIGN.md §4).
+"""The paper's uncertainty map Φ and uncertainty λ (paper §III-D, docs/design.md §4).
 
 Φ gives every slot ``p ∈ P_s`` a likelihood in [0, 1] of holding the target; ``Φ₀ = 1``;
 ``λ = ΣΦ − max Φ`` (``λ₀ = |P_s| − 1``).  With ``v_p = in(view, p)``, ``ψ`` the piecewise-linear
@@ -50,7 +50,7 @@ def uncertainty(phi, slot_mask):
 
 
 def update(phi, kind, visible, psi, target_slot, target_in_view, slot_mask):
-    """One step of DESIGN.md §4 for one environment.
+    """One step of docs/design.md §4 for one environment.
 
     Args:
       phi: float32 [S] current map; kind: int32 NAV / ASK / NONE (ASK means teacher present).

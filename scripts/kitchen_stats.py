@@ -5,7 +5,7 @@ For every kitchen: floor box area, navigable area, item counts by type, and how 
 receptacle top area (tops below 1.6 m) an agent can reach; then min / median / max over the
 kitchens.  ``--map`` also draws each kitchen's navigation grid in ASCII.
 
-Navigability is this script's own simple computation of DESIGN.md §1's rule (the package's nav
+Navigability is this script's own simple computation of docs/design.md §1's rule (the package's nav
 grid is the reference): a 0.25 m cell with centre ``(cx, cz)`` is *free* when its centre is at
 least 0.2 m from every outer wall and no box with ``lo_y < 2.0`` (the agent's column) intersects
 the disc of radius 0.2 m around the centre; *navigable* = free and 4-connected to the start cell.

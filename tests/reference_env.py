@@ -1,6 +1,6 @@
 """An independent, plain-NumPy, one-environment-at-a-time reference of the ObjectNav-with-Ask step.
 
-Written from DESIGN.md §1 (dynamics, success, reward, episode end), §3 (teacher and feedback
+Written from docs/design.md §1 (dynamics, success, reward, episode end), §3 (teacher and feedback
 modes), §4 (the uncertainty map Φ, λ and the ask kinds, from the *table* there — not from
 ``gtajax/uncertainty.py``) and §5 (SPL), never from ``gtajax/env/core.py``.  It is used
 
@@ -16,7 +16,7 @@ list of ``gtajax.env.language`` (looked up *by the sentence text*, which this mo
 itself) and, for the noisy mask only, ``gtajax.env.feedback.perturb_mask`` (so a test can drive
 both with the same key; its own properties are tested on synthetic masks).
 
-Conventions taken from DESIGN.md where it is explicit, and the choices made where it is not:
+Conventions taken from docs/design.md where it is explicit, and the choices made where it is not:
 
 * cells are ``(i, j)`` on ``(x, z)``; yaw 0 looks along +z, 90° along +x; RotateRight adds 90°;
   pitch index 0..3 is −30°, 0°, 30°, 60° (positive looks down), LookUp lowers the index.
@@ -163,7 +163,7 @@ def psi(dist, alpha: float = 1.0, beta: float = 2.0):
 
 
 def update_phi(phi, kind: str, v, psi_p, p_hat: int, target_in_view: bool) -> np.ndarray:
-    """DESIGN.md §4's table, one slot at a time.  kind: "nav" | "ask" (teacher present) | "none"."""
+    """docs/design.md §4's table, one slot at a time.  kind: "nav" | "ask" (teacher present) | "none"."""
     out = np.array(phi, np.float64)
     n = len(out)
     for p in range(n):

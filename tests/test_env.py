@@ -1,4 +1,4 @@
-"""The environment step (gtajax/env/core.py) against DESIGN.md §1, §3, §4, §5.
+"""The environment step (gtajax/env/core.py) against docs/design.md §1, §3, §4, §5.
 
 * dynamics, episode ends, success, reward, invalid actions and the config errors on hand-built
   states (a reset batch whose first rows are overwritten: kitchen, cell, yaw, pitch, placement…);
@@ -37,7 +37,7 @@ MODES_SMALL = ("binary", "noisy", "language", "none")
 KIND_ID = {"nav": unc.NAV, "ask": unc.ASK, "none": unc.NONE}
 APPLE = objects.CATEGORIES.index("Apple")
 BOWL = objects.CATEGORIES.index("Bowl")
-SLOT_LIFT = 0.04  # DESIGN.md §2: the slot point is a small object's centre above the surface
+SLOT_LIFT = 0.04  # docs/design.md §2: the slot point is a small object's centre above the surface
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1073,7 +1073,7 @@ def test_spl_oracle_gets_one(seg, env_params, reset_big, refs, env_scenes, offse
 
 
 def test_success_possible_and_shortest_path_per_category(env_scenes):
-    """DESIGN.md §1/§5 per target category: every slot of P_s has a cell that sees it within 1.0 m
+    """docs/design.md §1/§5 per target category: every slot of P_s has a cell that sees it within 1.0 m
     of the *object's centre*, and l_i is the BFS distance to the nearest such cell (cheap proxy:
     ``in(view, p)`` for the visibility)."""
     problems = []

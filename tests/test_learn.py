@@ -602,3 +602,23 @@ def test_default_policy_builds():
     params = jax.eval_shape(lambda k: init_policy(k, cfg), jax.random.PRNGKey(0))
     assert params["gru"]["wi"].shape == (cfg.gru_input_size, 3 * cfg.gru_size)
     assert params["encoder"]["dense"]["w"].shape == (4 * 4 * 32, 256)
+
+
+def test_gated_stop_is_the_two_stage_choice():
+    """``stop_gate``: Stop with p = sigmoid(k * s), otherwise the softmax over the other actions,
+    scaled by 1 - p (NumPy); PPO's gradient never reaches the Stop probability."""
+    from gtajax.learn.policy import gated_stop_logits
+
+    rng = np.random.default_rng(0)
+    lg = rng.normal(size=(5, 7)).astype(np.float32)
+    s = rng.normal(size=(5,)).astype(np.float32) * 3
+    out = np.asarray(gated_stop_logits(jnp.asarray(lg), jnp.asarray(s), 2.0))
+    p_stop = 1 / (1 + np.exp(-2 * s))
+    others = np.exp(np.delete(lg, 5, axis=1))
+    others = others / others.sum(1, keepdims=True) * (1 - p_stop)[:, None]
+    np.testing.assert_allclose(np.exp(out[:, 5]), p_stop, rtol=1e-5)
+    np.testing.assert_allclose(np.delete(np.exp(out), 5, axis=1), others, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(np.exp(out).sum(1), 1.0, rtol=1e-5)
+    # the policy's own Stop logit has no say, whatever its value
+    g = jax.grad(lambda l: jnp.sum(gated_stop_logits(l, jnp.asarray(s), 2.0)))(jnp.asarray(lg))
+    assert np.all(np.asarray(g)[:, 5] == 0) and np.all(np.isfinite(np.asarray(g)))

@@ -189,7 +189,7 @@ def test_phi_colours_follow_the_env(which, random_rec, scripted_rec, env):
             np.testing.assert_array_equal(logged[t], replay.phi_colours(phi), err_msg=f"episode {e} step {t}")
             want = float(np.asarray(infos[t - 1]["lambda_after"])[0]) if t else float(states[0].lambda0[0])
             assert lams[t][0] == pytest.approx(want, abs=1e-4)
-        # the last step: the env auto-reset; recompute Φ as DESIGN.md §4 from its inputs
+        # the last step: the env auto-reset; recompute Φ as docs/design.md §4 from its inputs
         last, info = states[-2], infos[-1]
         cell, yaw, pitch = (int(np.asarray(info[k])[0]) for k in ("cell", "yaw", "pitch"))
         pose = (cell * 4 + yaw) * 4 + pitch

@@ -1,4 +1,4 @@
-"""The ObjectNav-with-Ask environment as pure functions over a state pytree (DESIGN.md §1, §3, §4).
+"""The ObjectNav-with-Ask environment as pure functions over a state pytree (docs/design.md §1, §3, §4).
 
 gymnax/Brax style::
 
@@ -15,7 +15,7 @@ teacher flag), while ``reward``, ``done`` and ``info`` describe the step that en
 episode's state is drawn every step (a few integers) and selected where ``done``; the frame is
 rendered once, after the selection, so a reset costs no extra render.
 
-Actions (DESIGN.md §1): 0 MoveAhead, 1 RotateLeft, 2 RotateRight, 3 LookUp, 4 LookDown, 5 Stop,
+Actions (docs/design.md §1): 0 MoveAhead, 1 RotateLeft, 2 RotateRight, 3 LookUp, 4 LookDown, 5 Stop,
 6 Ask (only when the feedback mode is not ``none``).  An action outside ``[0, num_actions)``
 inside ``jit`` is a no-op that still costs a step (``info["invalid_action"]`` flags it); the
 gymnasium adapter rejects it with an error instead.
@@ -62,7 +62,7 @@ class EnvConfig:
     step_penalty: float = 0.01
     # Weight of the distance-reduction reward: + w · (d_before − d_after), d the geodesic metres to
     # the nearest cell from which Stop succeeds (AllenAct ObjectNav's ``shaping_weight``; 0 = the
-    # paper's reward as DESIGN.md §1 states it).
+    # paper's reward as docs/design.md §1 states it).
     reward_shaping: float = 0.0
     alpha: float = 1.0  # ψ's α (metres)
     beta: float = 2.0  # ψ's β (metres)
@@ -146,7 +146,7 @@ def observation_key(key):
 
 
 def _dynamics(a, cell, yaw, pitch, moves):
-    """(cell, yaw, pitch, pose) after action ``a`` (DESIGN.md §1): MoveAhead follows the cell's
+    """(cell, yaw, pitch, pose) after action ``a`` (docs/design.md §1): MoveAhead follows the cell's
     precomputed move for its yaw (itself where blocked), turns are 90°, the pitch is clamped."""
     new_cell = jnp.where(a == MOVE_AHEAD, moves[cell, yaw], cell)
     new_yaw = jnp.where(a == ROTATE_LEFT, (yaw + 3) % 4, jnp.where(a == ROTATE_RIGHT, (yaw + 1) % 4, yaw))
@@ -305,7 +305,7 @@ class ObjectNavEnv:
         invalid = (action < 0) | (action >= self.num_actions)
         a = jnp.where(invalid, -1, action)
 
-        # --- dynamics (DESIGN.md §1)
+        # --- dynamics (docs/design.md §1)
         new_cell, yaw, pitch, pose = _dynamics(a, state.cell, state.yaw, state.pitch, b.moves)
         moved = new_cell != state.cell
 
@@ -317,7 +317,7 @@ class ObjectNavEnv:
         asked = a == ASK
         asked_ok = asked & state.teacher
 
-        # --- uncertainty map (DESIGN.md §4) from the view the action lands on.  T is that view's
+        # --- uncertainty map (docs/design.md §4) from the view the action lands on.  T is that view's
         # in(view, p̂) — the same slot visibility as v_p — so the map needs no render.
         vis = b.visible[pose]
         slot_pos = b.slots[state.kitchen]

@@ -1,4 +1,4 @@
-"""The teacher's feedback modes (paper §III-B, §IV-C; DESIGN.md §3).
+"""The teacher's feedback modes (paper §III-B, §IV-C; docs/design.md §3).
 
 ==============  ==============================================  ==================================
 mode            an Ask with the teacher present returns         other steps (incl. teacher absent)

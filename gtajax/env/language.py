@@ -1,6 +1,6 @@
 """Language feedback: the finite sentence set, its shipped embedding table and pure-JAX lookup.
 
-DESIGN.md §3 and the paper's Table "Natural Language Feedback".  Every sentence the teacher can
+docs/design.md §3 and the paper's Table "Natural Language Feedback".  Every sentence the teacher can
 say is enumerated here (the single source of truth, shared with
 ``scripts/build_language_table.py``), embedded once offline with a real sentence encoder
 (all-MiniLM-L6-v2, 384 dims) and shipped as ``gtajax/env/data/language_table.npz``.  Inside
@@ -48,7 +48,7 @@ POSITIONS: tuple[str, ...] = (
     "bottom",
     "bottom-right",
 )
-DISTANCES: tuple[str, ...] = ("close", "far")  # close means ≤ 1.0 m (DESIGN.md §3)
+DISTANCES: tuple[str, ...] = ("close", "far")  # close means ≤ 1.0 m (docs/design.md §3)
 NUM_POSITIONS = len(POSITIONS)
 _PER_COLOUR = len(DISTANCES) * NUM_POSITIONS  # 18
 
@@ -186,7 +186,7 @@ def seen_sentence_index(category, palette_index, close, position):
 
 
 def feedback_sentence_index(asked, teacher_present, in_view, category, palette_index, close, position):
-    """The language feedback row for one step (DESIGN.md §3).
+    """The language feedback row for one step (docs/design.md §3).
 
     * an Ask with the teacher present: the seen sentence if the target is in view, else the
       absent sentence;

@@ -35,7 +35,7 @@ Observation (``spaces.Dict``; H = W = ``resolution``)::
     feedback_embedding  Box(-1, 1, (384,), float32)          language only
     feedback_index      Discrete(NUM_SENTENCES)              language only (row of the table)
 
-Actions: ``Discrete(6)`` (feedback ``none``) or ``Discrete(7)`` (with Ask), numbered as DESIGN.md
+Actions: ``Discrete(6)`` (feedback ``none``) or ``Discrete(7)`` (with Ask), numbered as docs/design.md
 §1.  An action outside the space raises ``ValueError``.
 
 Info: every key of the core step's info as a numpy scalar (``uncertainty`` is λ after the step,

@@ -1,4 +1,4 @@
-"""The actor-critic of DESIGN.md §6: patch-matmul CNN over RGB-D (+ mask) -> GRU -> shared
+"""The actor-critic of docs/design.md §6: patch-matmul CNN over RGB-D (+ mask) -> GRU -> shared
 ReLU backbone -> policy logits and value.
 
 Inputs (``obs``, a dict, batch-leading; the sequence version has ``[T, B]`` leading):
@@ -28,7 +28,7 @@ key                  dtype / shape           meaning
 ``mask_gate``        bool ``[B]``            with ``pixels``: mask = target bit & gate
 ==================== ======================= ================================================
 
-Deviation (DESIGN.md §6): the paper used frozen ImageNet ResNet-18 encoders; no weights can
+Deviation (docs/design.md §6): the paper used frozen ImageNet ResNet-18 encoders; no weights can
 be downloaded here, so a small CNN is trained from scratch, sized for CPU speed.
 
 Encoder, XLA-friendly: every image modality is unpacked with its own ``space_to_depth``

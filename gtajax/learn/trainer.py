@@ -1,4 +1,4 @@
-"""Pure-JAX PPO with a GRU policy over the ObjectNav-with-Ask env (DESIGN.md §6), PureJaxRL style.
+"""Pure-JAX PPO with a GRU policy over the ObjectNav-with-Ask env (docs/design.md §6), PureJaxRL style.
 
 ``make_train(cfg)`` builds a :class:`Trainer` whose ``update(state, env_params)`` is ONE compiled
 function: a rollout of ``num_steps`` over ``num_envs`` envs (the env auto-resets inside ``jit``),
@@ -61,7 +61,7 @@ from gtajax.world.objects import NUM_CATEGORIES
 F32 = jnp.float32
 AXIS = "batch"
 
-# curriculum -> (feedback mode, η)   (paper §IV; DESIGN.md §3)
+# curriculum -> (feedback mode, η)   (paper §IV; docs/design.md §3)
 CURRICULA: dict[str, tuple[str, float]] = {
     "baseline": ("none", 0.0),
     "feedback": ("segmentation", 1.0),

@@ -1,4 +1,4 @@
-"""The agent's camera and its discrete poses (DESIGN.md §1–2).
+"""The agent's camera and its discrete poses (docs/design.md §1–2).
 
 Pinhole, square image, 90° field of view, ``CAMERA_HEIGHT`` above the floor.  A pose is a
 navigable cell, a yaw index ``0..3`` (yaw = 90°·index; 0 looks along +z, 90° along +x) and a

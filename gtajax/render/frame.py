@@ -1,4 +1,4 @@
-"""One frame from a pose and a placement: the cached path and the direct path (DESIGN.md §2).
+"""One frame from a pose and a placement: the cached path and the direct path (docs/design.md §2).
 
 Both paths produce the same packed pixels (colour + class in one ``uint32``) and planar depth;
 they differ only in where the static scene comes from: the per-pose cache (a gather) or a fresh

@@ -1,4 +1,4 @@
-"""Composing the per-episode objects into a frame: exact ray–box tests, separable (DESIGN.md §2).
+"""Composing the per-episode objects into a frame: exact ray–box tests, separable (docs/design.md §2).
 
 Objects are axis-aligned boxes.  Yaw is a multiple of 90°, so in the camera-aligned world basis
 (``gtajax.render.camera``) a box stays axis-aligned and a pixel's ray has its lateral component

@@ -1,4 +1,4 @@
-"""The hot-path pixel format and a fusion fence (PERFORMANCE_NOTES.md, "the per-step image").
+"""The hot-path pixel format and a fusion fence (docs/performance_notes.md, "the per-step image").
 
 Training frames travel as one ``uint32`` per pixel::
 

@@ -1,4 +1,4 @@
-"""Exact voxel raycasting with distance-field skipping, in pure ``jax.numpy`` (DESIGN.md §2).
+"""Exact voxel raycasting with distance-field skipping, in pure ``jax.numpy`` (docs/design.md §2).
 
 The scene is a table with one ``uint8`` per voxel: the material id (1…127) where occupied, and
 ``128 + k`` where empty, ``k ≥ 1`` being the Chebyshev (L∞) index distance to the nearest

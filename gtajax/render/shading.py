@@ -2,7 +2,7 @@
 
 A pixel's colour and class travel packed in one ``uint32`` (``r | g << 8 | b << 16 | class <<
 24``): composing a frame then moves one word per pixel instead of four channels, which is what
-keeps XLA from re-running the object chain once per channel (see PERFORMANCE_NOTES.md).
+keeps XLA from re-running the object chain once per channel (see docs/performance_notes.md).
 """
 
 from __future__ import annotations

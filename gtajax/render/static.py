@@ -1,4 +1,4 @@
-"""The static scene's image from a pose: raycast voxels, shade, pack (DESIGN.md §2)."""
+"""The static scene's image from a pose: raycast voxels, shade, pack (docs/design.md §2)."""
 
 from __future__ import annotations
 

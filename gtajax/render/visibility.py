@@ -1,4 +1,4 @@
-"""``in(obs_view, p)``: which slots each pose sees (DESIGN.md §2), and where success is possible.
+"""``in(obs_view, p)``: which slots each pose sees (docs/design.md §2), and where success is possible.
 
 Slot ``p`` is in view from a pose when the point ``SLOT_LIFT`` above it is inside the camera
 frustum and the segment from the camera to it is not blocked by static geometry (an exact
@@ -17,7 +17,7 @@ from gtajax.render import camera
 from gtajax.render.raycast import raycast
 
 SLOT_LIFT = 0.04  # metres above the surface: roughly a small object's centre
-SUCCESS_DISTANCE = 1.0  # metres, AI2-THOR's visibilityDistance (DESIGN.md §1)
+SUCCESS_DISTANCE = 1.0  # metres, AI2-THOR's visibilityDistance (docs/design.md §1)
 
 
 @jax.jit

@@ -1,4 +1,4 @@
-"""Kitchen data files: JSON → ``KitchenSpec`` (DESIGN.md §1; format in ``docs/kitchen_format.md``).
+"""Kitchen data files: JSON → ``KitchenSpec`` (docs/design.md §1; format in ``docs/kitchen_format.md``).
 
 A kitchen file is one JSON object: room size, style materials, a fixed start pose and a list of
 *items* (counters, sinks, stoves, fridges, tables, shelves, walls, doors …).  Every item is a

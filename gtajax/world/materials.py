@@ -1,4 +1,4 @@
-"""Materials and semantic classes of the voxel kitchens (DESIGN.md §1).
+"""Materials and semantic classes of the voxel kitchens (docs/design.md §1).
 
 Every voxel of a kitchen holds a material id; a material has an RGB colour and a semantic
 class.  The semantic classes are what the segmentation image (``classes``) reports; the seven
@@ -36,7 +36,7 @@ STATIC_CLASSES: tuple[str, ...] = (
 )
 CLASS_ID: dict[str, int] = {name: i for i, name in enumerate(STATIC_CLASSES)}
 
-# Classes whose exposed top faces hold placement slots (DESIGN.md §1, P_s).
+# Classes whose exposed top faces hold placement slots (docs/design.md §1, P_s).
 RECEPTACLE_CLASSES: frozenset[str] = frozenset({"counter", "table", "shelf", "sink", "stove"})
 
 

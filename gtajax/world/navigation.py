@@ -1,4 +1,4 @@
-"""The 0.25 m navigation grid of a kitchen (DESIGN.md §1), derived once at load in NumPy.
+"""The 0.25 m navigation grid of a kitchen (docs/design.md §1), derived once at load in NumPy.
 
 A cell is *free* when the agent's footprint — a column of radius ``AGENT_RADIUS`` from the
 floor up to ``AGENT_HEIGHT`` — touches no occupied voxel; it is *navigable* when it is free and

@@ -1,4 +1,4 @@
-"""The seven object categories (paper §III-A, DESIGN.md §1).
+"""The seven object categories (paper §III-A, docs/design.md §1).
 
 Apple, Bowl, Potato, SoapBottle and DishSponge are the training targets; Cup and Bread are held
 out for the unseen-object splits.  Sizes are the real-world (AI2-THOR) extents in metres

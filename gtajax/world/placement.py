@@ -1,4 +1,4 @@
-"""Random object placement, a pure JAX function of a PRNG key (DESIGN.md §1).
+"""Random object placement, a pure JAX function of a PRNG key (docs/design.md §1).
 
 Every episode places one instance of *every* category (so the target category is unique and the
 others are distractors) at distinct random slots of ``P_s``, each with a random colour of its

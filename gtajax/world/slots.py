@@ -1,4 +1,4 @@
-"""Candidate placement slots on receptacle tops (DESIGN.md §1, the paper's ``P_s``).
+"""Candidate placement slots on receptacle tops (docs/design.md §1, the paper's ``P_s``).
 
 Slots are points on the exposed top faces of receptacle boxes (counters, tables, shelves, the
 sink basin, the stove top) on a lattice of ``SLOT_SPACING``, inset from the edges so an object

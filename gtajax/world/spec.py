@@ -1,4 +1,4 @@
-"""The in-memory description of a kitchen before voxelization (DESIGN.md §1).
+"""The in-memory description of a kitchen before voxelization (docs/design.md §1).
 
 A kitchen file (``docs/kitchen_format.md``) is parsed by ``gtajax.world.kitchen_file`` into a
 ``KitchenSpec``: a room size and a flat list of axis-aligned ``Box`` es with materials.  All
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 from gtajax.world.materials import Material
 
-CELL = 0.25  # navigation grid spacing, metres (DESIGN.md §1)
+CELL = 0.25  # navigation grid spacing, metres (docs/design.md §1)
 VOXEL = 0.05  # voxel edge, metres
 AGENT_RADIUS = 0.2  # footprint radius, metres
 AGENT_HEIGHT = 2.0  # footprint column height, metres

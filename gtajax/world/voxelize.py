@@ -1,4 +1,4 @@
-"""Voxelization of a kitchen description into a 3D grid of material ids (DESIGN.md §1).
+"""Voxelization of a kitchen description into a 3D grid of material ids (docs/design.md §1).
 
 The grid covers the room ``[0, X] × [0, H] × [0, Z]`` plus a one-voxel shell on every side
 holding the outer walls, the floor and the ceiling, so that every ray cast from inside the room
