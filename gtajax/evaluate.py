@@ -27,7 +27,7 @@ envs       environments stepped at once (default 256): a pool that works through
            episodes, each finished one replaced by the next; the results do not depend on it
 chunk      steps per compiled call between progress updates (default 50)
 out        where to write eval.json (default ``<run>/eval.json``)
-quiet      no progress bar
+quiet      plain progress lines on stdout instead of bars (also when stderr is not a terminal)
 ========== ==================================================================================
 """
 
@@ -233,6 +233,9 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
     return env, start, advance, p, cap
 
 
+_COMPILED: set = set()  # the evaluators (their advance) that have run, so compiled, in this process
+
+
 def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, episodes: int, gamma: float,
                    feedback: str | None = None, greedy: bool = False, seed: int = 0, chunk: int = 50,
                    progress=None, pool: int = 256) -> dict:
@@ -266,13 +269,27 @@ def evaluate_split(cfg, params, pcfg, ecfg, split: str, teacher_present: bool, e
     ep = env.default_params()._replace(teacher=eta)
     per_episode = ep._replace(kitchens=jnp.asarray(np.pad(kid, (0, cap - n)))[:, None],
                               categories=jnp.asarray(np.pad(cid, (0, cap - n)))[:, None])
-    prepared, slots = start(jax.random.PRNGKey(seed), per_episode, jnp.int32(n))
+    from contextlib import nullcontext
+
+    from gtajax import progress as progress_lines
+
+    # the first split of an evaluator compiles its start and advance (tens of seconds): say so
+    first = advance not in _COMPILED
+    compiling = progress_lines.phase("compiling the evaluator", done="compiled") if first else nullcontext()
     # every episode is handed out by step (ceil(n / p) - 1) · max_steps (by then each busy slot has
     # ended at least that many episodes of at most max_steps), and ends max_steps later at most
     limit = -(-(-(-n // p) * env_cfg.max_steps) // chunk)
-    for _ in range(limit):
+    if progress is not None:
+        progress(0, n)
+    with compiling:  # the first calls compile start and advance
+        prepared, slots = start(jax.random.PRNGKey(seed), per_episode, jnp.int32(n))
         slots = advance(slots, params, prepared, ep, jnp.int32(n))
         finished = int(slots.finished)
+    _COMPILED.add(advance)
+    for i in range(limit):
+        if i:
+            slots = advance(slots, params, prepared, ep, jnp.int32(n))
+            finished = int(slots.finished)
         if progress is not None:
             progress(finished, n)
         if finished == n:
@@ -416,20 +433,36 @@ def run(a: dict) -> dict:
     return report
 
 
-def _progress(quiet: bool):
-    def make(label):
-        if quiet:
-            return None
-        from tqdm import tqdm
+LINE_EVERY = 10.0  # seconds between progress lines of one split (quiet=true, or not a terminal)
 
-        bar = {"t": None}
+
+def _progress(quiet: bool):
+    """Progress over each split's episodes: a tqdm bar on a terminal, plain lines on stdout (one
+    at the start, one every ``LINE_EVERY`` seconds, one at the end) when ``quiet`` or stderr is
+    not a terminal (:mod:`gtajax.progress`)."""
+    from gtajax import progress
+
+    mode = progress.configure(quiet=quiet)
+
+    def make(label):
+        if mode == "off":
+            return None
+        state = {"t": None, "last": None, "t0": time.perf_counter()}
 
         def update(finished, n):
-            if bar["t"] is None:
-                bar["t"] = tqdm(total=n, desc=label, unit="episode", leave=False)
-            bar["t"].update(finished - bar["t"].n)
-            if finished == n:
-                bar["t"].close()
+            if mode == "bar":
+                if state["t"] is None:
+                    from tqdm import tqdm
+
+                    state["t"] = tqdm(total=n, desc=label, unit="episode", leave=False)
+                state["t"].update(finished - state["t"].n)
+                if finished == n:
+                    state["t"].close()
+                return
+            now = time.perf_counter()
+            if state["last"] is None or finished == n or now - state["last"] >= LINE_EVERY:
+                state["last"] = now
+                print(f"{label}: {finished}/{n} episodes ({now - state['t0']:.0f}s)", flush=True)
         return update
     return make
 
@@ -441,10 +474,16 @@ def main(argv=None) -> int:
 def _run(a: dict) -> int:
     if not a["run"]:
         raise UserError("run=<folder> is required (a folder written by python -m gtajax.train)")
-    from gtajax import compile_cache
+    # the first line, before JAX is imported (stdout: stderr keeps its one-line errors)
+    print(f"gtajax.evaluate: {a['run']}: loading JAX and the run", flush=True)
+    from gtajax import compile_cache, progress
 
-    compile_cache.enable()
-    run(a)
+    mode = progress.mode_setting()
+    try:
+        compile_cache.enable()
+        run(a)
+    finally:
+        progress.set_mode(mode)
     return 0
 
 

@@ -36,6 +36,12 @@ Before any work the folder is checked writable (a probe file), so a read-only pl
 once.  Training stops at the first update whose loss statistics or parameters are not finite,
 with one line naming the update, writing no checkpoint (the last good one stays).
 
+Start-up: the first line comes at once (before JAX is imported), then one naming the run, the
+kitchens (n of N, each built or read from the disk cache of built kitchens,
+:mod:`gtajax.bank_cache`), the environments' initialisation and the compile — tqdm bars on a
+terminal, plain lines on stdout with ``quiet=true`` or when stderr is not a terminal
+(:mod:`gtajax.progress`); stderr keeps its one-line errors.
+
 Exit codes: 0 done, 2 a user error (one line on stderr, nothing written), 3 the training diverged
 (non-finite loss or parameters; one line), 130 interrupted (Ctrl-C in training: checkpoint saved;
 in the start-up, build or compile: one line, nothing to save).
@@ -56,6 +62,7 @@ import sys
 import time
 
 from gtajax import checkpoint as ckpt_lib
+from gtajax import progress  # start-up lines and progress bars (no JAX)
 from gtajax.checkpoint import CHECKPOINT, CHECKPOINT_META, FORMAT  # noqa: F401 - re-exported
 from gtajax.cli import UserError, check_writable, reexec_with_hugepages  # one user-error type for every command
 
@@ -437,7 +444,7 @@ def run(cfg) -> int:
     from gtajax.runlock import RunLock
 
     _phase("setup")
-    compile_cache.enable()
+    xla_cache = compile_cache.enable()
     cfgd = config_dict(cfg)
     out = cfg.out
     if cfg.distributed:
@@ -445,6 +452,12 @@ def run(cfg) -> int:
     devices = jax.devices()
     # multi-host: every process runs this same program (SPMD); process 0 alone writes the run folder
     is_main = jax.process_index() == 0
+    # start-up lines and the build/compile progress: a bar on a terminal, plain lines on stdout
+    # when quiet=true or stderr is not a terminal (gtajax.progress); stderr keeps its one-line errors
+    progress.configure(quiet=cfg.quiet, enabled=is_main)
+    progress.say(f"gtajax.train: {cfg.curriculum}, {_fmt_steps(cfg.total_steps)} steps, {cfg.num_envs} envs on "
+                 f"{len(devices)} {devices[0].platform} device(s); run folder {out!r}; "
+                 f"compile cache {xla_cache or 'off'}")
     try:
         T.check_config(cfg, len(devices))
         T.policy_config(cfg, T.env_config(cfg))  # cheap checks of the env and policy keys, before any work
@@ -519,7 +532,7 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
     _phase("build")
     t_build = time.perf_counter()
     try:
-        tr = T.make_train(cfg, devices)
+        tr = T.make_train(cfg, devices)  # the kitchen bank: gtajax.bank_cache, progress per kitchen
     except (T.ConfigError, UserError) as e:
         if is_main:  # a new run that cannot be built leaves nothing behind
             for path in wrote:
@@ -551,12 +564,14 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
                   f"{len(devices)}: the continuation is valid but not bit-identical", file=sys.stderr)
         state = tr.place(state_host)
     else:
-        state = tr.init(jax.random.PRNGKey(cfg.seed))
+        with progress.phase("initialising the environments", done="initialised"):
+            state = tr.init(jax.random.PRNGKey(cfg.seed))
     build_s = time.perf_counter() - t_build
 
     _phase("compile")
     t0 = time.perf_counter()
-    update = tr.update.lower(state, tr.env_params).compile()
+    with progress.phase("compiling the update", done="compiled"):
+        update = tr.update.lower(state, tr.env_params).compile()
     all_finite = _all_finite_fn()
     compile_s = time.perf_counter() - t0
     last_saved = {"update": start_update if ckpt is not None else None}
@@ -680,6 +695,7 @@ def main(argv=None) -> int:
         print_help()
         return 0
     _PHASE["now"] = "setup"
+    mode = progress.mode_setting()  # run() sets the command's own; restored for in-process callers
     try:
         cfg = resolve_config(argv)
         return run(cfg)
@@ -692,11 +708,30 @@ def main(argv=None) -> int:
                 "nothing was trained yet; a run folder it made continues with resume=true")
         print(f"\ninterrupted (Ctrl-C) during {PHASES.get(phase, phase)}: stopped; {what}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        progress.set_mode(mode)
+
+
+START_MARK = "GTAJAX_TRAIN_STARTED"  # set for the re-exec'ed process: the start line is printed once
+
+
+def _start_line(argv) -> None:
+    """The first line, printed before JAX is imported (within a second of the command), on stdout
+    (stderr stays for one-line errors); once, not again by the re-exec'ed process."""
+    if os.environ.pop(START_MARK, None) == "1":
+        return
+    if any(a in ("-h", "--help", "help") for a in argv):
+        return
+    print(f"gtajax.train: starting (pid {os.getpid()}): loading JAX, then the kitchens and the compile",
+          flush=True)
+    os.environ[START_MARK] = "1"  # inherited by the re-exec (and only by it: popped there)
 
 
 if __name__ == "__main__":
     try:
+        _start_line(sys.argv[1:])
         _setup_process(sys.argv[1:])
+        os.environ.pop(START_MARK, None)  # no re-exec happened: nothing to pass on
         sys.exit(main())
     except KeyboardInterrupt:  # during the imports of the re-exec'ed process
         print("\ninterrupted (Ctrl-C) during start-up: stopped", file=sys.stderr)
