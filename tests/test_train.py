@@ -45,9 +45,15 @@ def _env(cache, **extra):
     return env
 
 
+def _default_sigint():
+    # pytest-xdist's workers ignore SIGINT, and an ignored signal is inherited: Python then never
+    # installs its KeyboardInterrupt handler. Reset it, as for a command run from a terminal.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_cli(args, cache, timeout=600, **extra):
     return subprocess.run([sys.executable, "-m", "gtajax.train", *args], cwd=REPO, env=_env(cache, **extra),
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, preexec_fn=_default_sigint)
 
 
 def assert_user_error(rc, stderr, *words):
@@ -752,7 +758,11 @@ def test_a_config_that_never_trained_is_replaced(run_a, tmp_path, capsys, monkey
     (d / "config.yaml").write_text(yaml.safe_dump(other))
     (d / "metrics.jsonl").write_text("")
     monkeypatch.setenv("GTAJAX_DEBUG_SIGINT_AT_PHASE", "build")
-    assert main(TINY + [f"out={d}"]) == 130
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # xdist's workers ignore it
+    try:
+        assert main(TINY + [f"out={d}"]) == 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
     err = capsys.readouterr().err
     assert "replacing the config.yaml" in err and "interrupted (Ctrl-C) during the kitchen build" in err
     assert yaml.safe_load((d / "config.yaml").read_text())["seed"] == 0
