@@ -56,12 +56,9 @@ DEFAULTS: dict[str, object] = {
 WALK_PROBS = np.array([0.4, 0.2, 0.2, 0.1, 0.1], np.float32)
 
 
-def collect(kitchens: tuple, resolution: int, envs: int, frames: int, walk_steps: int, seed: int):
-    """Random walks in ``kitchens``: ``(pixels [N, H, W] uint32, classes [N, H, W] uint8)``."""
-    env = ObjectNavEnv(EnvConfig(split="both_seen", feedback="none", teacher=0.0, resolution=resolution,
-                                 max_steps=walk_steps, kitchens=tuple(kitchens), info_classes=True))
-    params = env.default_params()
-    steps = max(1, frames // envs)
+def random_walks(env, params, envs: int, steps: int, key, record):
+    """``steps`` steps of ``envs`` random walks (``WALK_PROBS``, never Stop; the env auto-resets at
+    its ``max_steps``): ``record(obs, info)`` of every step, stacked ``[steps, envs, ...]``."""
     logits = jnp.log(jnp.asarray(WALK_PROBS))
 
     @jax.jit
@@ -74,12 +71,20 @@ def collect(kitchens: tuple, resolution: int, envs: int, frames: int, walk_steps
             a = jax.random.categorical(ka, logits, shape=(envs,)).astype(jnp.int32)
             obs, state, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
                 jax.random.split(ke, envs), state, a, params)
-            return state, (obs["pixels"], info["classes"])
+            return state, record(obs, info)
 
-        _, (px, cls) = jax.lax.scan(step, state, jax.random.split(k1, steps))
-        return px.reshape((-1,) + px.shape[2:]), cls.reshape((-1,) + cls.shape[2:])
+        return jax.lax.scan(step, state, jax.random.split(k1, steps))[1]
 
-    px, cls = walk(jax.random.PRNGKey(seed))
+    return walk(key)
+
+
+def collect(kitchens: tuple, resolution: int, envs: int, frames: int, walk_steps: int, seed: int):
+    """Random walks in ``kitchens``: ``(pixels [N, H, W] uint32, classes [N, H, W] uint8)``."""
+    env = ObjectNavEnv(EnvConfig(split="both_seen", feedback="none", teacher=0.0, resolution=resolution,
+                                 max_steps=walk_steps, kitchens=tuple(kitchens), info_classes=True))
+    px, cls = random_walks(env, env.default_params(), envs, max(1, frames // envs), jax.random.PRNGKey(seed),
+                           lambda obs, info: (obs["pixels"], info["classes"]))
+    px, cls = px.reshape((-1,) + px.shape[2:]), cls.reshape((-1,) + cls.shape[2:])
     return np.asarray(px), np.asarray(cls)
 
 

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.learn.layers import F32, dense_init, relu, space_to_depth
+from gtajax.render.packed import unpack_f32
 from gtajax.world.objects import NUM_CATEGORIES, NUM_CLASSES
 
 DATA_DIR = os.path.join(os.path.dirname(__file__), "data")
@@ -73,11 +74,8 @@ def init_perception(key, cfg: PerceptionConfig) -> dict:
 def decode(pixels):
     """Packed frames ``[N, H, W] uint32`` -> ``[N, H, W, 4]`` float: RGB in [-0.5, 0.5], depth
     normalised as the policy's (``(clip(d, 0, 5)/5 - 0.5)/0.25``)."""
-    x = jnp.asarray(pixels, jnp.uint32)
-    r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
-    rgb = [((r << 3) | (r >> 2)), ((g << 2) | (g >> 4)), ((b << 3) | (b >> 2))]
-    rgb = [c.astype(F32) * (1.0 / 255.0) - 0.5 for c in rgb]
-    d = ((x >> 16) & 32767).astype(F32) * (1.0 / 1000.0)
+    *rgb, d = unpack_f32(jnp.asarray(pixels, jnp.uint32))
+    rgb = [c * (1.0 / 255.0) - 0.5 for c in rgb]
     d = jnp.clip(d, 0.0, 5.0) * (1.0 / (5.0 * 0.25)) - 2.0
     return jnp.stack(rgb + [d], axis=-1)
 
@@ -119,8 +117,9 @@ def patch_targets(classes, pixels, num_classes: int = NUM_CLASSES):
 def params_digest(pp: dict) -> str:
     """A short content hash of the weights (recorded in a run's config and checkpoint)."""
     h = hashlib.sha256()
-    for name in sorted(_flat(pp)):
-        a = np.ascontiguousarray(_flat(pp)[name], np.float32)
+    flat = _flat(pp)
+    for name in sorted(flat):
+        a = np.ascontiguousarray(flat[name], np.float32)
         h.update(name.encode())
         h.update(a.tobytes())
     return h.hexdigest()[:16]

@@ -52,6 +52,7 @@ import jax.numpy as jnp
 from gtajax.learn import gru as gru_lib
 from gtajax.learn import perception as perception_lib
 from gtajax.learn.layers import F32, dense_apply, dense_init, patch_conv_init, relu, space_to_depth
+from gtajax.render.packed import unpack_f32
 
 SQRT2 = math.sqrt(2.0)
 
@@ -210,12 +211,8 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
 
 def _init_perceiving(keys, cfg: PolicyConfig, pp) -> dict:
     if pp is None:
-        pp, pcfg, _ = perception_lib.load(cfg.perception_path or None, cfg.image_size)
-    else:
-        pcfg = perception_lib.PerceptionConfig(image_size=cfg.image_size,
-                                               channels=tuple(int(v["b"].shape[0]) for v in
-                                                              (pp["conv1"], pp["conv2"], pp["conv3"])))
-    c = pcfg.features
+        pp, _, _ = perception_lib.load(cfg.perception_path or None, cfg.image_size)
+    c = int(pp["conv3"]["b"].shape[0])  # the frozen feature map's channels
     enc = {"gate": dense_init(next(keys), cfg.target_proj, c, gain=1.0),
            "merge": patch_conv_init(next(keys), 2, c + int(cfg.use_mask), cfg.perception_merge)}
     if cfg.encoder_dense:
@@ -336,10 +333,8 @@ def _first_layer_terms(p0, cfg: PolicyConfig, x, gate):
     RGB's ``/255`` and ``-0.5`` folded in. ``gate``: ``mask_gate`` broadcastable to ``x``."""
     kk = cfg.encoder_patches[0] ** 2
     c0 = p0["b"].shape[0]
-    r, g, b = x & 31, (x >> 5) & 63, (x >> 11) & 31
-    chans = [((r << 3) | (r >> 2)).astype(F32), ((g << 2) | (g >> 4)).astype(F32),
-             ((b << 3) | (b >> 2)).astype(F32),
-             normalise_depth(((x >> 16) & 32767).astype(F32) * (1.0 / 1000.0))]
+    r, g, b, depth = unpack_f32(x)
+    chans = [r, g, b, normalise_depth(depth)]
     w_rgb = p0["w_rgb"].reshape(kk, 3, c0) * (1.0 / 255.0)
     ws = [w_rgb[:, 0], w_rgb[:, 1], w_rgb[:, 2], p0["w_depth"]]
     if cfg.use_mask:

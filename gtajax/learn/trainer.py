@@ -469,7 +469,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
                      lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
                      teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
             acc = jax.tree.map(jnp.add, acc, s)
-            tr = {"obs": dict(cobs, percept=pobs["percept"]) if pcfg.perception else cobs, "reset": reset, "action": action, "logp": logp, "value": value,
+            stored = dict(cobs, percept=pobs["percept"]) if pcfg.perception else cobs
+            tr = {"obs": stored, "reset": reset, "action": action, "logp": logp, "value": value,
                   "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
             if pcfg.stop_head:
                 tr["stop_ok"] = info["stop_would_succeed"]

@@ -75,6 +75,15 @@ def unpack_rgb(px):
     return jnp.stack([(r << 3) | (r >> 2), (g << 2) | (g >> 4), (b << 3) | (b >> 2)], axis=-1).astype(jnp.uint8)
 
 
+def unpack_f32(px):
+    """``(R, G, B, depth)`` as float32 arrays shaped like ``px``: the colour expanded to 0–255 as
+    :func:`unpack_rgb`, the depth in metres; what the encoders decode their input with."""
+    r, g, b = px & 31, (px >> 5) & 63, (px >> 11) & 31
+    return (((r << 3) | (r >> 2)).astype(jnp.float32), ((g << 2) | (g >> 4)).astype(jnp.float32),
+            ((b << 3) | (b >> 2)).astype(jnp.float32),
+            ((px >> 16) & DEPTH_MAX_UNITS).astype(jnp.float32) * (1.0 / DEPTH_SCALE))
+
+
 def unpack_depth(px):
     return ((px >> 16) & DEPTH_MAX_UNITS).astype(jnp.float32) / DEPTH_SCALE
 
