@@ -103,6 +103,12 @@ class PolicyConfig:
     """The encoder file ('' = the shipped ``learn/data/perception-<image_size>.npz``)."""
     perception_merge: int = 32
     """Output channels of the trainable 2x2 merge over the gated feature map."""
+    target_presence: bool = False
+    """With ``perception``: also read the frozen encoder's own answer to "is the target in this
+    patch?" — its object-presence head (pretrained on the training kitchens) at the target's
+    category, an 8x8 map of probabilities added as one more channel of the merge, and its
+    maximum (the target is somewhere in view) fed to the GRU directly. The gated features hold
+    the same information, but only a 32-wide dense layer could read it out."""
     stop_head: bool = False
     """An auxiliary head on the backbone predicting whether Stop would succeed now (trained
     by a supervised loss beside PPO's, learn/trainer.py ``stop_aux_coef``)."""
@@ -122,6 +128,8 @@ class PolicyConfig:
         if self.image_size % self.total_stride:
             raise ValueError(f"image_size {self.image_size} is not divisible by the encoder's "
                              f"total stride {self.total_stride}")
+        if self.target_presence and not self.perception:
+            raise ValueError("target_presence needs perception (it reads the frozen encoder's head)")
 
     @property
     def image_channels(self) -> int:
@@ -149,6 +157,8 @@ class PolicyConfig:
     @property
     def gru_input_size(self) -> int:
         n = self.encoder_out + self.target_proj + 1 + (self.num_actions + 1)
+        if self.perception:  # the whole-view flags (gru_inputs)
+            n += int(self.use_mask) + int(self.target_presence)
         if self.use_feedback_scalar:
             n += 1
         if self.use_feedback_embedding:
@@ -214,25 +224,31 @@ def _init_perceiving(keys, cfg: PolicyConfig, pp) -> dict:
         pp, _, _ = perception_lib.load(cfg.perception_path or None, cfg.image_size)
     c = int(pp["conv3"]["b"].shape[0])  # the frozen feature map's channels
     enc = {"gate": dense_init(next(keys), cfg.target_proj, c, gain=1.0),
-           "merge": patch_conv_init(next(keys), 2, c + int(cfg.use_mask), cfg.perception_merge)}
+           "merge": patch_conv_init(next(keys), 2, c + int(cfg.use_mask) + int(cfg.target_presence),
+                                    cfg.perception_merge)}
     if cfg.encoder_dense:
         enc["dense"] = dense_init(next(keys), cfg.encoder_grid ** 2 * cfg.perception_merge, cfg.encoder_dense)
     params = {"perception": jax.tree.map(jnp.asarray, pp), "encoder": enc}
     return _init_core(keys, cfg, params)
 
 
-def encode_percept(params, cfg: PolicyConfig, feats, target, mask_patch=None):
+def encode_percept(params, cfg: PolicyConfig, feats, target, mask_patch=None, presence=None):
     """Frozen feature map ``feats [N, g, g, C]`` -> image features ``[N, encoder_out]``: gated
     attention (Chaplot et al. 2018) — every channel scaled by ``sigmoid`` of a projection of the
-    target — then the feedback mask's per-patch fraction as one more channel, one trainable 2x2
-    merge and the flatten."""
+    target — then the feedback mask's patches and the target-presence map (``[N, g, g]`` each,
+    when configured) as more channels, one trainable 2x2 merge and the flatten."""
     enc = params["encoder"]
     n = feats.shape[0]
     h = feats * jax.nn.sigmoid(dense_apply(enc["gate"], target))[:, None, None, :]
+    extra = []
     if cfg.use_mask:
         if mask_patch is None:
             raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
-        h = jnp.concatenate([h, mask_patch[..., None]], axis=-1)
+        extra.append(mask_patch[..., None])
+    if cfg.target_presence:
+        extra.append(presence[..., None])
+    if extra:
+        h = jnp.concatenate([h] + extra, axis=-1)
     h = relu(space_to_depth(h, 2) @ enc["merge"]["w"] + enc["merge"]["b"])
     h = h.reshape(n, -1)
     if cfg.encoder_dense:
@@ -245,12 +261,22 @@ def percept(params, pixels):
     return perception_lib.features(jax.lax.stop_gradient(params["perception"]), pixels)
 
 
+def presence_map(params, feats, target_index):
+    """The frozen encoder's object-presence probability of the target's category in every patch:
+    ``feats [N, g, g, C]``, ``target_index [N]`` -> ``[N, g, g]`` (no gradient flows)."""
+    obj = jax.lax.stop_gradient(params["perception"]["objects"])
+    w = jnp.take(obj["w"], target_index, axis=1).T  # [N, C]
+    b = jnp.take(obj["b"], target_index)
+    return jax.nn.sigmoid(jnp.einsum("nijc,nc->nij", feats, w) + b[:, None, None])
+
+
 def mask_patches(pixels, gate, grid: int):
-    """Fraction of each ``H/grid``-sized patch that the feedback mask covers: ``[N, grid, grid]``
-    (the target bit where ``gate``, zero elsewhere)."""
+    """Does the feedback mask cover any pixel of each ``H/grid``-sized patch: ``[N, grid, grid]``
+    in {0, 1} (the target bit where ``gate``, zero elsewhere). Any, not the fraction: from afar
+    the target is one pixel of a 4x4 patch, and a 1/16 input is a whisper beside the features."""
     n, hh, ww = pixels.shape
     bit = ((jnp.asarray(pixels, jnp.uint32) >> 31) == 1) & jnp.asarray(gate, jnp.bool_)[:, None, None]
-    return bit.astype(F32).reshape(n, grid, hh // grid, grid, ww // grid).mean(axis=(2, 4))
+    return bit.reshape(n, grid, hh // grid, grid, ww // grid).any(axis=(2, 4)).astype(F32)
 
 
 def initial_hidden(cfg: PolicyConfig, batch: int):
@@ -419,15 +445,21 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
         target = jnp.take(table, jnp.asarray(obs["target_index"], jnp.int32), axis=0)
     else:
         target = relu(dense_apply(params["target"], obs["target_embedding"].astype(F32)))
+    summary = []  # whole-view flags the GRU reads directly (perception path)
     if cfg.perception:
         f = obs["percept"] if "percept" in obs else percept(params, obs["pixels"])
         mp = mask_patches(obs["pixels"], obs["mask_gate"], f.shape[1]) if cfg.use_mask else None
-        image = encode_percept(params, cfg, f, target, mp)
+        pr = presence_map(params, f, jnp.asarray(obs["target_index"], jnp.int32)) if cfg.target_presence else None
+        image = encode_percept(params, cfg, f, target, mp, pr)
+        if cfg.use_mask:
+            summary.append(mp.max(axis=(1, 2))[:, None])
+        if cfg.target_presence:
+            summary.append(pr.max(axis=(1, 2))[:, None])
     else:
         image = _encode_obs(params, cfg, obs)
     feats = [image, target,
              jnp.asarray(obs["teacher_present"], F32)[:, None],
-             _prev_action_onehot(cfg, obs["prev_action"], reset)]
+             _prev_action_onehot(cfg, obs["prev_action"], reset)] + summary
     if cfg.use_feedback_scalar:
         feats.append(jnp.asarray(obs["feedback_scalar"], F32)[:, None])
     if cfg.use_feedback_embedding:

@@ -128,6 +128,8 @@ class TrainConfig:
                                  "frozen ResNet analogue) instead of the trainable encoder/encoder_patches CNN")
     perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
+    target_presence: bool = _f(False, "with perception: also read the frozen encoder's object-presence head at the "
+                                      "target's category (an 8x8 map into the merge, its maximum into the GRU)")
     stop_aux_coef: float = _f(0.0, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
     stop_gate: bool = _f(False, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
@@ -190,6 +192,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
                           f"(num_envs*num_steps = {cfg.num_envs * cfg.num_steps})")
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError("stop_gate=true needs the Stop head: set stop_aux_coef > 0 (e.g. 0.5)")
+    if cfg.target_presence and not cfg.perception:
+        raise ConfigError("target_presence=true reads the frozen encoder's head: set perception=true")
     if len(cfg.encoder) != len(cfg.encoder_patches) or not cfg.encoder:
         raise ConfigError(f"encoder {list(cfg.encoder)} and encoder_patches {list(cfg.encoder_patches)} "
                           "must be non-empty lists of equal length")
@@ -233,6 +237,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             perception=bool(cfg.perception),
             perception_path=str(cfg.perception_path),
             perception_merge=int(cfg.perception_merge),
+            target_presence=bool(cfg.target_presence),
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
             stop_sharpness=float(cfg.stop_sharpness),
