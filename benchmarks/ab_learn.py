@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
+
+from gtajax.atomic import write_text
 
 DEFAULTS = {"variants": "old,enc,new", "rounds": 10, "quick": False, "out": "benchmarks/results/ab_learn.json"}
 SPEC = {"old": (True, True), "enc": (False, True), "table": (True, False), "new": (False, False)}
@@ -122,9 +123,7 @@ def main(argv=None) -> int:
         res = run(opts)
         out = Path(opts["out"])
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(res, indent=1))
-        os.replace(tmp, out)
+        write_text(str(out), json.dumps(res, indent=1))
         base = res["rows"][0]["update_s_median"]
         print(f"{'variant':8s} {'update s (median)':>18s} {'min':>7s} {'steps/s':>9s} {'vs ' + res['rows'][0]['variant']:>8s}")
         for r in res["rows"]:

@@ -46,6 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtajax.atomic import write_text
+
 ROOT = Path(__file__).resolve().parent
 REPO = ROOT.parent
 DEFAULT_OUT = ROOT / "results" / "env.json"
@@ -385,9 +387,7 @@ def main(argv=None) -> int:
     result["total_seconds"] = time.perf_counter() - t_start
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, out)
+    write_text(str(out), json.dumps(result, indent=2))
     print(f"wrote {out} ({result['total_seconds']:.0f} s)")
     return 0
 

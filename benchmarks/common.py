@@ -11,6 +11,8 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from gtajax.atomic import write_text
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -69,9 +71,7 @@ def write_json(name: str, payload: dict, out_dir: Path | None = None) -> Path:
     out = Path(out_dir) if out_dir else RESULTS
     out.mkdir(parents=True, exist_ok=True)
     path = out / name
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    os.replace(tmp, path)
+    write_text(str(path), json.dumps(payload, indent=2, default=float))
     return path
 
 

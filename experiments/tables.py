@@ -34,6 +34,7 @@ import sys
 import time
 
 from experiments import paper
+from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, run_cli
 from gtajax.evaluate import made_by_pool
 
@@ -113,9 +114,7 @@ def _archive(a, method, seed, noise, rep) -> dict:
     os.makedirs(os.path.dirname(path), exist_ok=True)
     # the per-episode records stay in the run folder (megabytes); the metrics are what tables use
     slim = dict(rep, results=[{k: v for k, v in r.items() if k != "records"} for r in rep["results"]])
-    with open(path + ".tmp", "w") as f:
-        json.dump(slim, f)
-    os.replace(path + ".tmp", path)
+    write_json(path, slim)
     return rep
 
 
@@ -202,8 +201,8 @@ def _archive_training(a, method, seed, run_dir) -> None:
         path = os.path.join(run_dir, src)
         if os.path.exists(path):
             out = os.path.join(dest, f"{method}-s{seed}{suffix}")
-            shutil.copyfile(path, out + ".tmp")
-            os.replace(out + ".tmp", out)
+            with open(path, "rb") as src_f:
+                atomic_write(out, lambda f: shutil.copyfileobj(src_f, f))
 
 
 def collect(a, methods, noise_for=(), missing=None):

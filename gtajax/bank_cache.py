@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gtajax.atomic import atomic_write
 FORMAT = 1
 ENV = "GTAJAX_BANK_CACHE"
 _PKG = Path(__file__).resolve().parent
@@ -173,23 +174,14 @@ def read_entry(path: str, key: str, kitchen, resolution: int) -> dict | None:
 def write_entry(path: str, key: str, arrays: dict) -> bool:
     """Write an entry atomically (a temporary file in the folder, then ``os.replace``); False
     where the folder cannot be written."""
-    folder = os.path.dirname(path)
-    tmp = f"{path}.{os.getpid()}.{os.urandom(4).hex()}.tmp"
     try:
-        os.makedirs(folder, exist_ok=True)
-        with open(tmp, "wb") as f:
-            np.savez(f, _key=np.array(key), _format=np.array(FORMAT), _checksum=np.array(_checksum(arrays)),
-                     **{k: np.asarray(arrays[k]) for k in ARRAYS})
-        os.replace(tmp, path)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        atomic_write(path, lambda f: np.savez(f, _key=np.array(key), _format=np.array(FORMAT),
+                                              _checksum=np.array(_checksum(arrays)),
+                                              **{k: np.asarray(arrays[k]) for k in ARRAYS}))
         return True
     except OSError:
         return False
-    finally:
-        if os.path.exists(tmp):
-            try:
-                os.remove(tmp)
-            except OSError:
-                pass
 
 
 def _prune(path: str, kitchen, resolution: int) -> None:
@@ -201,7 +193,7 @@ def _prune(path: str, kitchen, resolution: int) -> None:
     others = []
     for other in glob.glob(os.path.join(glob.escape(folder), glob.escape(_stem(kitchen, resolution)) + "-*")):
         try:
-            if other.endswith(".tmp"):
+            if other.endswith(".tmp") or ".tmp." in os.path.basename(other):  # killed writers' files
                 if now - os.path.getmtime(other) > TMP_MAX_AGE:
                     os.remove(other)
             elif other != path and other.endswith(".npz"):

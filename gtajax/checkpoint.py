@@ -12,7 +12,7 @@ A checkpoint's parameters and Adam state must be finite: :func:`save_checkpoint`
 a non-finite one and :func:`load_checkpoint` refuses to return one (``UserError``, one line), so
 training, evaluation and replays never start from NaN.
 
-Temporary files are ``<name>.tmp.<pid>``; one left by a killed process is removed by
+Temporary files are ``<name>.tmp.<pid>.<thread>`` (:mod:`gtajax.atomic`); one left by a killed process is removed by
 :func:`remove_stale_tmp` (the trainer calls it under the run folder's lock, when no other
 process can be writing them).
 """
@@ -22,6 +22,7 @@ import json
 import os
 import re
 
+from gtajax.atomic import atomic_write
 from gtajax.cli import UserError
 
 CHECKPOINT = "checkpoint.npz"
@@ -29,37 +30,8 @@ CHECKPOINT_META = "checkpoint.json"
 FORMAT = "gtajax-train-checkpoint-v1"
 # arrays that must be finite in a checkpoint (the env state may legitimately hold NaN fields)
 FINITE_PREFIXES = ("train/params/", "train/opt/")
-# temporary files of the run folder's own files (and only those): <name>.tmp or <name>.tmp.<pid>
-_TMP = re.compile(r"^(checkpoint\.npz|checkpoint\.json|metrics\.jsonl|config\.yaml)\.tmp(\.\d+)?$")
-
-
-def fsync_dir(folder: str) -> None:
-    """Make a rename in ``folder`` durable (best effort: not every filesystem allows it)."""
-    try:
-        fd = os.open(folder or ".", os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: str, write) -> None:
-    """``write(f)`` into ``path.tmp.<pid>``, fsync, then ``os.replace`` onto ``path``."""
-    tmp = f"{path}.tmp.{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        fsync_dir(os.path.dirname(path))
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+# temporary files of the run folder's own files (and only those): <name>.tmp[.<pid>[.<thread>]]
+_TMP = re.compile(r"^(checkpoint\.npz|checkpoint\.json|metrics\.jsonl|config\.yaml)\.tmp(\.\d+)*$")
 
 
 def remove_stale_tmp(folder: str) -> list[str]:
@@ -108,12 +80,12 @@ def save_checkpoint(out: str, arrays: dict, meta: dict) -> None:
         raise ValueError(f"refusing to write a checkpoint with {n} non-finite values (first in {first!r})")
     payload = {f"state/{k}": np.asarray(v) for k, v in arrays.items()}
     payload["__meta__"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), np.uint8)
-    atomic_write_bytes(os.path.join(out, CHECKPOINT), lambda f: np.savez(f, **payload))
+    atomic_write(os.path.join(out, CHECKPOINT), lambda f: np.savez(f, **payload))
     write_meta_copy(out, meta)
 
 
 def write_meta_copy(out: str, meta: dict) -> None:
-    atomic_write_bytes(os.path.join(out, CHECKPOINT_META),
+    atomic_write(os.path.join(out, CHECKPOINT_META),
                        lambda f: f.write(json.dumps(meta, indent=1, sort_keys=True).encode()))
 
 

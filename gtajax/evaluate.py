@@ -40,6 +40,7 @@ import sys
 import time
 from typing import Any, NamedTuple
 
+from gtajax.atomic import write_json
 from gtajax.cli import UserError, git_commit, run_cli
 
 DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
@@ -419,11 +420,8 @@ def run(a: dict) -> dict:
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
               "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
               "results": results}
-    tmp = out + ".tmp"
     try:
-        with open(tmp, "w") as f:
-            json.dump(report, f)
-        os.replace(tmp, out)
+        write_json(out, report)
     except OSError as e:
         raise UserError(f"cannot write {out!r}: {e.strerror}") from None
     who = "uniform random policy over the actions of" if a["random"] else ""

@@ -83,6 +83,8 @@ from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 
+from gtajax.atomic import atomic_path, temp_name
+
 DEFAULTS: dict[str, object] = {
     "run": "",
     "policy": "",
@@ -725,7 +727,7 @@ def _close_recording(rec) -> None:
 
 def record_replay(env, policy, out: str, episodes: int = 3, seed: int = 0, title: str = "gtajax replay") -> list[dict]:
     """Record ``episodes`` episodes of ``policy`` in ``env`` (one kitchen) into ``out``; return
-    the per-episode summaries.  The file is written to ``out + '.tmp'`` and renamed at the end."""
+    the per-episode summaries.  The file appears whole at the end (:func:`gtajax.atomic.atomic_path`)."""
     import rerun as rr
 
     from gtajax.world.objects import CATEGORIES
@@ -735,36 +737,35 @@ def record_replay(env, policy, out: str, episodes: int = 3, seed: int = 0, title
         raise ValueError("record_replay needs an env with exactly one kitchen (EnvConfig(kitchens=(name,)))")
     scene = env.scenes[0]
     rng = np.random.default_rng(seed)
-    tmp = f"{out}.tmp"
-    rec = _open_recording(tmp, "gtajax")
     rows: list[dict] = []
-    try:
-        log_kitchen(rec, scene)
-        for e in range(episodes):
-            prefix = f"episode_{e}"
-            trajectory: list = []
-            state0 = None
-            for r in run_episode(env, params, policy, episode_key(seed, e), rng):
-                if r.t == 0:
-                    state0 = r.state
-                    log_episode_static(rec, prefix, scene, env, state0)
-                log_step(rec, prefix, r, scene, trajectory)
-                if r.episode is not None:
-                    s = episode_summary(r.episode, CATEGORIES[int(state0.target)], bool(state0.teacher))
-                    rows.append(s)
-                    rec.log(f"{prefix}/summary", rr.TextDocument(_summary_markdown([s], f"{prefix} ({scene.name})"),
-                                                                 media_type=rr.MediaType.MARKDOWN))
-                    rec.log(f"{prefix}/actions", rr.TextLog(
-                        f"end: success={s['success']} SPL={s['spl']:.3f} asks={s['asks']} "
-                        f"(consecutive {s['consecutive_asks']}, vapid {s['vapid_asks']}, "
-                        f"insignificant {s['insignificant_asks']})", level=rr.TextLogLevel.INFO))
-        cfg = env.config
-        head = f"{title}: {scene.name}, feedback={cfg.feedback}, η={cfg.teacher}, {cfg.resolution} px, seed {seed}"
-        rec.log("summary", rr.TextDocument(_summary_markdown(rows, head), media_type=rr.MediaType.MARKDOWN),
-                static=True)
-    finally:
-        _close_recording(rec)
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        rec = _open_recording(tmp, "gtajax")
+        try:
+            log_kitchen(rec, scene)
+            for e in range(episodes):
+                prefix = f"episode_{e}"
+                trajectory: list = []
+                state0 = None
+                for r in run_episode(env, params, policy, episode_key(seed, e), rng):
+                    if r.t == 0:
+                        state0 = r.state
+                        log_episode_static(rec, prefix, scene, env, state0)
+                    log_step(rec, prefix, r, scene, trajectory)
+                    if r.episode is not None:
+                        s = episode_summary(r.episode, CATEGORIES[int(state0.target)], bool(state0.teacher))
+                        rows.append(s)
+                        rec.log(f"{prefix}/summary", rr.TextDocument(_summary_markdown([s], f"{prefix} ({scene.name})"),
+                                                                     media_type=rr.MediaType.MARKDOWN))
+                        rec.log(f"{prefix}/actions", rr.TextLog(
+                            f"end: success={s['success']} SPL={s['spl']:.3f} asks={s['asks']} "
+                            f"(consecutive {s['consecutive_asks']}, vapid {s['vapid_asks']}, "
+                            f"insignificant {s['insignificant_asks']})", level=rr.TextLogLevel.INFO))
+            cfg = env.config
+            head = f"{title}: {scene.name}, feedback={cfg.feedback}, η={cfg.teacher}, {cfg.resolution} px, seed {seed}"
+            rec.log("summary", rr.TextDocument(_summary_markdown(rows, head), media_type=rr.MediaType.MARKDOWN),
+                    static=True)
+        finally:
+            _close_recording(rec)
     return rows
 
 
@@ -802,30 +803,29 @@ def record_metrics(path, out: str) -> tuple[int, int]:
     import rerun as rr
 
     p = metrics_file(path)
-    tmp = f"{out}.tmp"
-    rec = _open_recording(tmp, "gtajax-metrics")
     logged = skipped = 0
-    try:
-        with p.open(encoding="utf-8") as f:
-            for line in f:
-                if not line.strip():
-                    continue
-                try:
-                    row = json.loads(line)
-                except ValueError:
-                    skipped += 1
-                    continue
-                steps = row.get("env_steps") if isinstance(row, dict) else None
-                if isinstance(steps, bool) or not isinstance(steps, (int, float)) or not math.isfinite(steps):
-                    skipped += 1
-                    continue
-                rec.set_time("env_steps", sequence=int(steps))
-                for name, v in _numeric_fields({k: v for k, v in row.items() if k != "env_steps"}):
-                    rec.log(f"metrics/{name}", rr.Scalars(v))
-                logged += 1
-    finally:
-        _close_recording(rec)
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        rec = _open_recording(tmp, "gtajax-metrics")
+        try:
+            with p.open(encoding="utf-8") as f:
+                for line in f:
+                    if not line.strip():
+                        continue
+                    try:
+                        row = json.loads(line)
+                    except ValueError:
+                        skipped += 1
+                        continue
+                    steps = row.get("env_steps") if isinstance(row, dict) else None
+                    if isinstance(steps, bool) or not isinstance(steps, (int, float)) or not math.isfinite(steps):
+                        skipped += 1
+                        continue
+                    rec.set_time("env_steps", sequence=int(steps))
+                    for name, v in _numeric_fields({k: v for k, v in row.items() if k != "env_steps"}):
+                        rec.log(f"metrics/{name}", rr.Scalars(v))
+                    logged += 1
+        finally:
+            _close_recording(rec)
     return logged, skipped
 
 
@@ -850,9 +850,9 @@ def check_out(out: str) -> str:
             pass
         if not existed:
             p.unlink()
-        with open(f"{out}.tmp", "wb"):
+        with open(temp_name(out), "wb"):
             pass
-        os.unlink(f"{out}.tmp")
+        os.unlink(temp_name(out))
     except OSError as e:
         raise UserError(f"cannot write out={out!r}: {e.strerror or e}") from None
     return out

@@ -7,6 +7,7 @@ module; the recordings made with it are module fixtures too.
 from __future__ import annotations
 
 import json
+import glob
 import os
 import re
 import subprocess
@@ -233,7 +234,7 @@ def test_size_bound_of_a_500_step_episode(env, tmp_path):
     assert size < replay.size_bound(500, RES)
     r = Rrd(out)
     assert r.steps("/episode_0/camera/rgb", "EncodedImage:blob") == list(range(501))
-    assert not os.path.exists(out + ".tmp")
+    assert not glob.glob(out + ".tmp*")  # the temporary file became the replay
 
 
 # --------------------------------------------------------------------------------------------- units
@@ -330,7 +331,7 @@ def test_bad_input_one_line_exit_2(tmp_path):
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, stderr)
         assert cases[name][1] in lines[0], (name, lines[0])
         assert "Traceback" not in stderr
-        assert not (tmp_path / f"{name}.rrd").exists() and not (tmp_path / f"{name}.rrd.tmp").exists()
+        assert not (tmp_path / f"{name}.rrd").exists() and not list(tmp_path.glob(f"{name}.rrd.tmp*"))
 
 
 @pytest.mark.parametrize("feedback", ["language"])  # binary: +25 s of compile; see the unit test below

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtajax.atomic import atomic_write
 from gtajax.learn.layers import F32, dense_init, relu, space_to_depth
 from gtajax.render.packed import unpack_f32
 from gtajax.world.objects import NUM_CATEGORIES, NUM_CLASSES
@@ -134,10 +135,7 @@ def save(path: str, pp: dict, cfg: PerceptionConfig, meta: dict) -> None:
     arrays = _flat(pp)
     info = dict(meta, format=FORMAT, config=dataclasses.asdict(cfg), digest=params_digest(pp))
     arrays["__meta__"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
-    tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def load(path: str | None = None, image_size: int = 32) -> tuple[dict, PerceptionConfig, dict]:
