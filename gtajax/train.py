@@ -62,6 +62,7 @@ import sys
 import time
 
 from gtajax import checkpoint as ckpt_lib
+from gtajax.atomic import atomic_write
 from gtajax import progress  # start-up lines and progress bars (no JAX)
 from gtajax.checkpoint import CHECKPOINT, CHECKPOINT_META, FORMAT  # noqa: F401 - re-exported
 from gtajax.cli import UserError, check_writable, reexec_with_hugepages  # one user-error type for every command
@@ -178,13 +179,20 @@ def _omegaconf_error(e, where="") -> UserError:
     return UserError(f"bad configuration{where}{f' (key {key!r})' if key else ''}: {msg}; see --help")
 
 
+# Keys whose default changed after runs were written without them: a run's config.yaml that
+# lacks one was trained with the old behaviour, and reads back as that, not as today's default.
+LEGACY_DEFAULTS = {"perception": False, "target_presence": False, "stop_aux_coef": 0.0, "stop_gate": False}
+
+
 def config_from_dict(d: dict):
     """A :class:`TrainConfig` from a plain dict (a run's ``config.yaml``): missing keys take their
-    defaults, strings are literal; OmegaConf errors propagate (``OmegaConfBaseException``)."""
+    defaults (:data:`LEGACY_DEFAULTS` for keys newer than the file), strings are literal;
+    OmegaConf errors propagate (``OmegaConfBaseException``)."""
     from omegaconf import OmegaConf
 
     from gtajax.learn.trainer import TrainConfig
 
+    d = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}, **d}
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.create(_escape(d))))
 
 
@@ -308,7 +316,6 @@ def _diff(a: dict, b: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- run folder files
-_atomic_write_bytes = ckpt_lib.atomic_write_bytes
 save_checkpoint = ckpt_lib.save_checkpoint
 load_checkpoint = ckpt_lib.load_checkpoint
 
@@ -516,7 +523,7 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
         if ckpt is not None:
             # drop metrics lines past the checkpoint (they will be recomputed)
             rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
-            _atomic_write_bytes(os.path.join(out, METRICS),
+            atomic_write(os.path.join(out, METRICS),
                                 lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
         else:
             if kind == "restart":
@@ -526,8 +533,8 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
             else:
                 wrote = [cfg_path, os.path.join(out, METRICS)]
             # config first: a run killed in its build or compile can be resumed (from update 0)
-            _atomic_write_bytes(cfg_path, lambda f: f.write(yaml.safe_dump(cfgd, sort_keys=False).encode()))
-            _atomic_write_bytes(os.path.join(out, METRICS), lambda f: None)
+            atomic_write(cfg_path, lambda f: f.write(yaml.safe_dump(cfgd, sort_keys=False).encode()))
+            atomic_write(os.path.join(out, METRICS), lambda f: None)
 
     _phase("build")
     t_build = time.perf_counter()
@@ -641,6 +648,8 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
                 for k in ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac",
                           "grad_norm", "lr", "value_mean"):
                     row[k] = _json_float(m[k])
+                if "stop_aux_loss" in m:  # the Stop head's BCE (stop_aux_coef > 0)
+                    row["stop_aux_loss"] = _json_float(m["stop_aux_loss"])
                 row["reward_mean"] = _json_float(m["reward_sum"] / tr.steps_per_update)
                 row["lambda_step_mean"] = _json_float(m["lambda_step_sum"] / tr.steps_per_update)
                 row.update({k: _json_float(v) for k, v in summ.items()})

@@ -19,6 +19,14 @@ import pytest
 # share compiles between processes name their own per-session folder (test_train's jax_cache).
 os.environ["GTAJAX_COMPILE_CACHE"] = "0"
 
+# Tests run tiny configs, so XLA's compile is most of their time, and LLVM's optimisation passes
+# are a quarter of that (the 16-update TINY training of test_train: 44.7 s of CPU at the default
+# level, 33.1 s at level 0, the same steps). Every test process and subprocess inherits this;
+# the commands themselves keep XLA's default. Tests that set XLA_FLAGS append to it.
+_TEST_XLA = "--xla_backend_optimization_level=0"
+if _TEST_XLA not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _TEST_XLA).strip()
+
 # The cache of built kitchens (gtajax.bank_cache, ~/.cache/gtajax/banks by default) points at one
 # temporary folder per test session instead, shared by the xdist workers and every subprocess
 # (they inherit the environment), so each kitchen is built once per session and resolution

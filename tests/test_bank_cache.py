@@ -77,7 +77,7 @@ def test_the_key_follows_kitchen_resolution_code_and_versions(built, monkeypatch
     assert BC.scene_key(k, RES) != key
     monkeypatch.undo()
     # the host device count (the commands set it) does not change the result: same key
-    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2")
     assert BC.scene_key(k, RES) == key
     # every file of the code that builds a scene is in the digest
     names = {str(p) for p in BC.CODE}

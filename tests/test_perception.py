@@ -121,10 +121,12 @@ def test_pretrain_and_load_bad_input(tmp_path, capsys):
         P.load(str(bad), 32)
 
 
-def test_shipped_encoder_and_its_figures():
-    """The package ships the 32 px encoder made by ``python -m gtajax.pretrain`` on the training
-    kitchens; its recorded figures are the ones docs/design.md quotes."""
-    pp, cfg, meta = P.load(None, 32)
+@pytest.mark.parametrize("resolution", [16, 32])
+def test_shipped_encoder_and_its_figures(resolution):
+    """The package ships 16 and 32 px encoders made by ``python -m gtajax.pretrain`` on the
+    training kitchens; their recorded figures are the ones docs/design.md quotes."""
+    pp, cfg, meta = P.load(None, resolution)
+    assert cfg.image_size == resolution and meta["args"]["resolution"] == resolution
     assert meta["digest"] == P.params_digest(pp)
     assert meta["command"].startswith("python -m gtajax.pretrain")
     assert meta["args"]["kitchens"] == ""  # the default: the training kitchens only
@@ -142,7 +144,7 @@ def test_ppo_keeps_the_encoder_frozen(tiny_encoder):
 
     cfg = T.TrainConfig(curriculum="feedback", num_envs=8, num_steps=8, num_minibatches=2, resolution=16,
                         kitchens=["kitchen_06"], total_steps=64, perception=True, perception_path=tiny_encoder,
-                        stop_aux_coef=0.5)
+                        stop_aux_coef=0.5, stop_gate=False)  # PPO's own Stop: the untrained agent stops
     tr = T.make_train(cfg, devices=jax.devices()[:1])
     state = tr.init(jax.random.PRNGKey(0))
     pp_file, _, _ = P.load(tiny_encoder, 16)

@@ -18,7 +18,7 @@ TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=2",
 
 def _start(args, drop=(), **env):
     e = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
-    for k in ("XLA_FLAGS", *drop):
+    for k in drop:
         e.pop(k, None)
     e.update(env)
     p = subprocess.Popen([sys.executable, "-m", "gtajax.train", *args], cwd=REPO, env=e, text=True,

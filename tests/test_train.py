@@ -22,7 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16",
         "kitchens=[kitchen_06]", "total_steps=1024", "cpu_devices=1", "quiet=true",
-        "checkpoint_every=4"]  # 16 updates of 64 steps
+        "checkpoint_every=4", "max_episode_steps=16"]  # 16 updates of 64 steps; the gated Stop of an
+# untrained policy never fires, so episodes end by the step limit
 TIMING = ("time", "sps")
 
 
@@ -40,7 +41,10 @@ def _env(cache, **extra):
     env = dict(os.environ)
     env.update(GTAJAX_NO_REEXEC="1", JAX_COMPILATION_CACHE_DIR=cache,
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", PYTHONPATH=str(REPO))
-    env.pop("XLA_FLAGS", None)
+    flags = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    if "XLA_FLAGS" in extra:  # added to the session's test flags (conftest), not instead of them
+        extra = dict(extra, XLA_FLAGS=f"{flags} {extra['XLA_FLAGS']}".strip())
+    env["XLA_FLAGS"] = flags
     env.update(extra)
     return env
 
@@ -185,10 +189,22 @@ def tiny_trainer(jax_cache):
     return T.make_train(cfg)
 
 
-def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
+@pytest.fixture(scope="session")
+def tiny_cnn_trainer(jax_cache):
+    """The trainable-CNN encoder (``perception=false``) and PPO's own Stop, the other path."""
+    from gtajax.learn import trainer as T
+    from gtajax.train import parse_config
+
+    return T.make_train(parse_config(TINY + ["out=/nonexistent", "perception=false", "stop_gate=false",
+                                             "stop_aux_coef=0"]))
+
+
+@pytest.mark.parametrize("which", ["tiny_trainer", "tiny_cnn_trainer"])
+def test_rollout_gru_reset_and_derived_feedback(which, request):
     """Through the trainer's own rollout: resets are exactly the episode starts, the GRU state
     is zeroed exactly there, the stored compact obs reproduce the env's mask, and the update's
-    sequence forward pass (BPTT from hidden0) reproduces the rollout's log-probs and values."""
+    sequence forward pass (BPTT from hidden0) reproduces the rollout's log-probs and values —
+    for the frozen encoder (the default) and the trainable CNN with all its pixel layouts."""
     import jax
     import jax.numpy as jnp
 
@@ -197,7 +213,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
     from gtajax.learn.distributions import log_prob
     from gtajax.learn.policy import apply_policy, apply_policy_seq, patch_pixels, patch_pixels_kmajor
 
-    tr = tiny_trainer
+    tr = request.getfixturevalue(which)
     pcfg = tr.policy_cfg
     emb = tr.env_params.embeddings
     state = tr.init(jax.random.PRNGKey(0))
@@ -234,6 +250,10 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         # the derived segmentation mask equals the env's definition
         asked = (np.asarray(obs["prev_action"]) == ASK) & np.asarray(obs["teacher_present"])
         bit = (np.asarray(obs["pixels"]) >> 31).astype(bool)
+        np.testing.assert_array_equal(np.asarray(pobs["mask_gate"]), asked)
+        if pcfg.perception:  # no pixel layouts: the rollout stored the frozen features
+            assert pcfg.stop_gate and "percept" in pobs
+            continue
         ref = T.policy_obs(obs, emb, pcfg, packed_pixels=False)
         np.testing.assert_array_equal(np.asarray(ref["mask"]) > 0, bit & asked[..., None, None])
         np.testing.assert_array_equal(np.asarray(pobs["mask_gate"]), asked)
@@ -766,3 +786,19 @@ def test_a_config_that_never_trained_is_replaced(run_a, tmp_path, capsys, monkey
     err = capsys.readouterr().err
     assert "replacing the config.yaml" in err and "interrupted (Ctrl-C) during the kitchen build" in err
     assert yaml.safe_load((d / "config.yaml").read_text())["seed"] == 0
+
+
+def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
+    """A run's config.yaml without the keys whose default changed (issue 22: the frozen encoder,
+    the Stop head and gate) was trained without them: it reads back so, not as today's default."""
+    from gtajax.learn.trainer import TrainConfig
+    from gtajax.train import LEGACY_DEFAULTS, config_from_dict
+
+    new = TrainConfig()
+    assert new.perception and new.target_presence and new.stop_gate and new.stop_aux_coef > 0
+    old = config_from_dict({"curriculum": "baseline", "resolution": 16})
+    for k, v in LEGACY_DEFAULTS.items():
+        assert getattr(old, k) == v, k
+    assert old.curriculum == "baseline" and old.resolution == 16
+    # a config that names them keeps its own values
+    assert config_from_dict({"perception": True, "stop_gate": True, "stop_aux_coef": 0.5}).stop_gate

@@ -124,15 +124,16 @@ class TrainConfig:
     gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
     backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
     stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
-    perception: bool = _f(False, "see through the frozen pretrained encoder (learn/perception.py, the paper's "
+    perception: bool = _f(True, "see through the frozen pretrained encoder (learn/perception.py, the paper's "
                                  "frozen ResNet analogue) instead of the trainable encoder/encoder_patches CNN")
     perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
-    target_presence: bool = _f(False, "with perception: also read the frozen encoder's object-presence head at the "
-                                      "target's category (an 8x8 map into the merge, its maximum into the GRU)")
-    stop_aux_coef: float = _f(0.0, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
+    target_presence: bool = _f(True, "with perception: also read the frozen encoder's object-presence head at the "
+                                     "target's category (an 8x8 map into the merge, its maximum into the GRU); "
+                                     "no effect with perception=false")
+    stop_aux_coef: float = _f(0.5, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
-    stop_gate: bool = _f(False, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
+    stop_gate: bool = _f(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = _f(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
@@ -191,9 +192,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
         raise ConfigError(f"total_steps={cfg.total_steps} is less than one update "
                           f"(num_envs*num_steps = {cfg.num_envs * cfg.num_steps})")
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
-        raise ConfigError("stop_gate=true needs the Stop head: set stop_aux_coef > 0 (e.g. 0.5)")
-    if cfg.target_presence and not cfg.perception:
-        raise ConfigError("target_presence=true reads the frozen encoder's head: set perception=true")
+        raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
+                          "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
     if len(cfg.encoder) != len(cfg.encoder_patches) or not cfg.encoder:
         raise ConfigError(f"encoder {list(cfg.encoder)} and encoder_patches {list(cfg.encoder_patches)} "
                           "must be non-empty lists of equal length")
@@ -237,7 +237,7 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             perception=bool(cfg.perception),
             perception_path=str(cfg.perception_path),
             perception_merge=int(cfg.perception_merge),
-            target_presence=bool(cfg.target_presence),
+            target_presence=bool(cfg.target_presence and cfg.perception),
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
             stop_sharpness=float(cfg.stop_sharpness),
