@@ -41,8 +41,9 @@ def test_bench_train_quick_writes_the_limit(tmp_path):
     # the update is the rollout then the learn step; the rollout holds the env and the policy
     assert math.isclose(f["total"], f["rollout"] + f["learn"], rel_tol=0.05)
     assert f["rollout"] > f["env"] and f["rollout"] > f["policy_forward"]
-    # the stored observation: packed uint32 pixels + target, teacher, previous action
-    assert res["obs_bytes_per_step"] == res["resolution"] ** 2 * 4 + 4 + 1 + 4
+    # the stored observation: packed uint32 pixels + target, teacher, previous action, and the
+    # frozen encoder's features (float32, a grid of resolution/4 squared, 32 channels)
+    assert res["obs_bytes_per_step"] == res["resolution"] ** 2 * 4 + 4 + 1 + 4 + (res["resolution"] // 4) ** 2 * 32 * 4
     c = res["ceiling"]
     for k in ("matmul_gflops", "memory_gb_per_s", "train_gflops_achieved", "train_flop_fraction",
               "train_gb_per_s_achieved", "train_bytes_fraction"):

@@ -17,7 +17,8 @@ import pytest
 
 ENV = dict(os.environ, GTAJAX_NO_REEXEC="1")
 TINY = ["num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16", "kitchens=[kitchen_06]", "total_steps=512", "quiet=true",
-        "max_episode_steps=40"]
+        "max_episode_steps=40", "stop_sharpness=0.5"]  # the untrained gated Stop fires (p ≈ 0.12 a step):
+# episodes of different lengths
 
 
 def _train(out, curriculum):
