@@ -17,7 +17,7 @@ Variants (``variants=old,enc,table,new``):
 The variants differ only in float rounding. Writes ``benchmarks/results/ab_learn.json``
 (``out=``) and prints the per-update medians.
 
-    python -m benchmarks.ab_learn                          # old,enc,new; 10 rounds; semi25 defaults
+    python -m benchmarks.ab_learn                          # old,enc,new; 10 rounds; semi25, the CNN path
     python -m benchmarks.ab_learn variants=old,new rounds=4 quick=true    # smoke size
 """
 from __future__ import annotations
@@ -32,6 +32,7 @@ from gtajax.atomic import write_text
 
 DEFAULTS = {"variants": "old,enc,new", "rounds": 10, "quick": False, "out": "benchmarks/results/ab_learn.json"}
 SPEC = {"old": (True, True), "enc": (False, True), "table": (True, False), "new": (False, False)}
+CNN_PATH = ["perception=false", "stop_gate=false", "stop_aux_coef=0"]
 QUICK_CFG = ["num_envs=8", "num_steps=4", "num_minibatches=2", "resolution=16", "kitchens=[kitchen_06]",
              "total_steps=64"]
 
@@ -81,7 +82,8 @@ def run(opts: dict, first_params: dict | None = None) -> dict:
     bad = [v for v in names if v not in SPEC]
     if bad or not names:
         raise UserError(f"variants={opts['variants']!r}: allowed are {', '.join(SPEC)} (comma-separated)")
-    argv = ["curriculum=semi25", "out=/dev/null"] + (QUICK_CFG if opts["quick"] else [])
+    # the layouts are the trainable CNN's: its path, whatever the defaults (perception=true since issue 22)
+    argv = ["curriculum=semi25", "out=/dev/null", *CNN_PATH] + (QUICK_CFG if opts["quick"] else [])
     cfg = parse_config(argv)
     built = {}
     for n in names:
