@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from gtajax.atomic import atomic_write
+
 FORMAT = 1
 ENV = "GTAJAX_BANK_CACHE"
 _PKG = Path(__file__).resolve().parent

@@ -86,7 +86,7 @@ def save_checkpoint(out: str, arrays: dict, meta: dict) -> None:
 
 def write_meta_copy(out: str, meta: dict) -> None:
     atomic_write(os.path.join(out, CHECKPOINT_META),
-                       lambda f: f.write(json.dumps(meta, indent=1, sort_keys=True).encode()))
+                 lambda f: f.write(json.dumps(meta, indent=1, sort_keys=True).encode()))
 
 
 def _corrupt(path, e) -> UserError:

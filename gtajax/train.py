@@ -62,8 +62,8 @@ import sys
 import time
 
 from gtajax import checkpoint as ckpt_lib
-from gtajax.atomic import atomic_write
 from gtajax import progress  # start-up lines and progress bars (no JAX)
+from gtajax.atomic import atomic_write
 from gtajax.checkpoint import CHECKPOINT, CHECKPOINT_META, FORMAT  # noqa: F401 - re-exported
 from gtajax.cli import UserError, check_writable, reexec_with_hugepages  # one user-error type for every command
 
@@ -524,7 +524,7 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
             # drop metrics lines past the checkpoint (they will be recomputed)
             rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
             atomic_write(os.path.join(out, METRICS),
-                                lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
+                         lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
         else:
             if kind == "restart":
                 print(f"note: {out!r} holds no checkpoint yet: starting its run from update 0", file=sys.stderr)

@@ -29,9 +29,11 @@ key                  dtype / shape           meaning
 ==================== ======================= ================================================
 
 Deviation (docs/design.md §6): the paper used frozen ImageNet ResNet-18 encoders; no weights can
-be downloaded here, so a small CNN is trained from scratch, sized for CPU speed.
+be downloaded here. ``perception`` (the trainer's default) reads a small encoder pretrained on the
+training kitchens' renders and frozen (:mod:`gtajax.learn.perception`, :func:`encode_percept`);
+without it, a small CNN is trained from scratch by RL (below).
 
-Encoder, XLA-friendly: every image modality is unpacked with its own ``space_to_depth``
+The trainable CNN, XLA-friendly: every image modality is unpacked with its own ``space_to_depth``
 (the uint8 RGB is transposed as bytes, then converted once) and multiplied by its own slice
 of the first-layer weight; the slices are summed. That equals one convolution over the
 concatenated RGB-D(-mask) image without ever concatenating float image channels. The
