@@ -8,12 +8,16 @@ timed call each per round, so slow minutes fall on every commit alike::
 
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD                 # env steps/s, 1024 envs
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD what=render batch=4096
+    python -m benchmarks.ab_commits commits=bb81b52,HEAD what=train batch=512 rounds=6
     python -m benchmarks.ab_commits quick=true                           # smoke run (tests)
 
 ``what=env``: ``benchmarks.bench_env.rollout_fn`` (random actions, segmentation feedback, Φ map,
 auto-reset; ``steps`` steps per call) on the both_seen kitchens (``kitchens=`` to choose, comma
 separated); ``what=render``: ``benchmarks.bench_render.batched_cached(resolution, "packed")``,
-the hot-path frame, on ``kitchen_01``.  One XLA device per worker, huge-page malloc on.  Writes
+the hot-path frame, on ``kitchen_01``; ``what=train``: one fused PPO update of
+``gtajax.learn.trainer`` at ``TrainConfig``'s defaults with ``num_envs = batch`` (env steps per
+call = ``batch * num_steps``; ``quick``: a 16 px, 8-env, 4-step update), on one XLA device per
+core. ``env`` and ``render`` run on one XLA device per worker; huge-page malloc on.  Writes
 ``benchmarks/results/ab_commits.json`` (``out=``) and prints per commit the median and best rate
 and the median of the per-round ratios to the first commit.
 """
@@ -51,6 +55,18 @@ if a["what"] == "env":
     fn = rollout_fn(env, a["steps"])
     call = lambda r: fn(jax.random.PRNGKey(2 + r), states, params)
     per_call = a["batch"] * a["steps"]
+elif a["what"] == "train":
+    from gtajax.learn.trainer import TrainConfig, make_train
+    kw = dict(num_envs=a["batch"], kitchens=[k for k in a["kitchens"].split(",") if k])
+    if a["quick"]:
+        kw.update(num_steps=4, num_minibatches=2, resolution=16)
+    tr = make_train(TrainConfig(**kw))
+    box = [tr.init(np.asarray(jax.random.PRNGKey(0)))]
+
+    def call(r):  # the update donates its state: keep the newest
+        box[0], m = tr.update(box[0], tr.env_params)
+        return m
+    per_call = tr.steps_per_update
 else:
     from benchmarks.bench_render import batched_cached, cached_args, random_inputs
     from gtajax.scene import build_scene
@@ -71,8 +87,8 @@ for r, line in enumerate(sys.stdin):
 
 
 def _check(a: dict) -> dict:
-    if a["what"] not in ("env", "render"):
-        raise UserError(f"what={a['what']!r}; allowed: env, render")
+    if a["what"] not in ("env", "render", "train"):
+        raise UserError(f"what={a['what']!r}; allowed: env, render, train")
     if a["quick"]:
         a.update(QUICK)
     return a
@@ -96,7 +112,10 @@ def _run(a: dict) -> int:
         raise UserError("give at least two commits, e.g. commits=HEAD~1,HEAD")
     env = dict(os.environ, GTAJAX_NO_REEXEC="1")
     env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens")})
+    payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick")})
+    if a["what"] == "train":  # PPO's update is sharded over the cores, as `python -m gtajax.train` does
+        flags = env.get("XLA_FLAGS", "")
+        env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
     t_start = time.time()
     with tempfile.TemporaryDirectory(prefix="gtajax-ab-") as tmp:
         trees, workers = [], []
@@ -127,7 +146,7 @@ def _run(a: dict) -> int:
                 w.wait()
             for tree in trees:
                 subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
-    unit = "steps_per_s" if a["what"] == "env" else "frames_per_s"
+    unit = "frames_per_s" if a["what"] == "render" else "steps_per_s"
     base = times[0]
     rows = [{"commit": c, f"{unit}_median": per_call / statistics.median(t), f"{unit}_best": per_call / min(t),
              "ratio_to_first": statistics.median(b / x for b, x in zip(base, t)), "seconds": t} for c, t in zip(commits, times)]

@@ -82,11 +82,13 @@ def decode(pixels):
 
 
 def _conv3x3(p, h):
-    """Zero-padded 3x3 convolution as one matmul over the 9 shifted copies."""
-    n, gh, gw, c = h.shape
-    hp = jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0)))
-    cols = [hp[:, dy:dy + gh, dx:dx + gw] for dy in range(3) for dx in range(3)]
-    return jnp.concatenate(cols, axis=-1) @ p["w"] + p["b"]
+    """Zero-padded 3x3 convolution; ``p["w"]`` is ``[9*C, C']`` in (dy, dx, c) order.
+
+    XLA's convolution rather than one matmul over the 9 shifted copies concatenated: on the
+    CPU the concatenation feeding the dot runs several times slower (same weights, same sums)."""
+    w = p["w"].reshape(3, 3, h.shape[-1], -1)
+    y = jax.lax.conv_general_dilated(h, w, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    return y + p["b"]
 
 
 def features(pp: dict, pixels):
