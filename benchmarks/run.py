@@ -6,7 +6,8 @@ huge-page re-exec), writing its JSON under ``out`` (default ``benchmarks/results
 table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not meaningful).
 
 Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
-gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end).
+gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end),
+startup (``python -m gtajax.train`` cold and warm to its first update, ``gymnasium.make``).
 
 A benchmark that measured nothing (its JSON missing; peers: every peer skipped, not installed)
 is named on stderr; when none of the benchmarks asked for measured anything the run fails with
@@ -36,7 +37,7 @@ from gtajax.cli import UserError, run_cli
 from gtajax.learn.trainer import TrainConfig
 
 DEFAULTS = {"quick": False, "out": str(RESULTS), "only": ""}
-ORDER = ("machine", "peers", "env", "render", "train")
+ORDER = ("machine", "peers", "env", "render", "train", "startup")
 # the train benchmark's device counts and JSON names (the last one is train.json, the headline)
 TRAIN_RUNS = ((1, "train_1dev"), (2, "train"))
 
@@ -45,6 +46,8 @@ def _commands(name: str, quick: bool, out: Path) -> list[tuple[str, list[str]]]:
     """``[(label, argv)]``: the processes benchmark ``name`` runs (train: one per device count)."""
     py = [sys.executable, "-m", f"benchmarks.bench_{name}"]
     q = ["--quick"] if quick else []
+    if name == "startup":
+        return [(name, py + q + ["--out", str(out / f"{name}.json")])]
     if name in ("machine", "peers"):
         return [(name, py + q + ["--out", str(out)])]
     if name == "train":  # the default configuration (bench_train's own default sweeps 512–2048 envs)
@@ -107,8 +110,8 @@ def _load(out: Path, name: str):
 
 
 def summarize(out: Path) -> dict:
-    env, peers, train, train_1dev, mach = (_load(out, n) for n in ("env", "peers", "train", "train_1dev",
-                                                                 "machine"))
+    env, peers, train, train_1dev, mach, startup = (_load(out, n) for n in ("env", "peers", "train", "train_1dev",
+                                                                          "machine", "startup"))
     s: dict = {}
     if env:
         sp = env.get("speedup_vs_reference", {})
@@ -133,6 +136,13 @@ def summarize(out: Path) -> dict:
         s["minutes_per_10M"] = 1e7 / r["sps"] / 60 if r.get("sps") else None
         s["train_settings"] = {k: r.get(k) for k in ("curriculum", "resolution", "num_envs", "num_steps",
                                                       "num_minibatches", "update_epochs", "devices")}
+    if startup:
+        runs = {r["run"]: r for r in startup.get("train", [])}
+        s["startup_first_update_s"] = {k: r.get("first_update") for k, r in runs.items()}
+        s["startup_first_line_s"] = {k: r.get("first_line") for k, r in runs.items()}
+        gm = startup.get("gym_make") or []
+        s["gym_make_reset_s"] = gm[-1].get("make_reset_s") if gm else None
+        s["startup_command"] = startup.get("command")
     if mach:
         s["machine_matmul_gflops"] = mach.get("matmul_gflops")
         s["machine_memory_gb_per_s"] = mach.get("memory_gb_per_s")

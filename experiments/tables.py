@@ -297,7 +297,7 @@ def table4(a, reps, cmd):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv))
+    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv), name="experiments.tables")
 
 
 def _run(a: dict, argv: list[str]) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 
@@ -40,18 +41,29 @@ def parse_kv(argv: list[str], allowed: dict[str, object]) -> dict[str, object]:
     return out
 
 
+def start_line(name: str, what: str = "") -> None:
+    """A command's first line (stdout; stderr keeps the one-line errors), printed at once so that
+    nobody waits on a silent terminal while JAX loads and compiles."""
+    print(f"{name}: starting (pid {os.getpid()})" + (f": {what}" if what else ""), flush=True)
+
+
 def run_cli(doc: str, defaults: dict[str, object], argv: list[str] | None, body,
-            errors: tuple[type[BaseException], ...] = ()) -> int:
+            errors: tuple[type[BaseException], ...] = (), name: str = "", what: str = "") -> int:
     """The ``main`` of every ``key=value`` command: ``-h``/``--help`` prints ``doc``; the arguments
     are parsed against ``defaults`` and handed to ``body(args) -> int | None``; a ``UserError`` (or
     one of ``errors``, e.g. ``ValueError`` where bad values surface so) becomes one line on stderr
-    and exit status 2, an ``OSError`` one line naming the file.  Returns the exit status."""
+    and exit status 2, an ``OSError`` one line naming the file.  With ``name``, the
+    :func:`start_line` (``what`` it does first) comes once the arguments parse.  Returns the exit
+    status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(x in ("-h", "--help") for x in argv):
         print(doc)
         return 0
     try:
-        rc = body(parse_kv(argv, defaults))
+        args = parse_kv(argv, defaults)
+        if name:
+            start_line(name, what)
+        rc = body(args)
     except (UserError, *errors) as e:
         fail(str(e))
     except OSError as e:
@@ -70,7 +82,6 @@ def check_writable(folder: str, what: str) -> None:
     it does not exist yet, in its nearest existing ancestor (where it would be made).  A real
     probe file (created and removed), so read-only mounts and root alike are judged right.
     ``what`` names the setting in the message (e.g. ``"out='runs/x'"``)."""
-    import os
     import tempfile
 
     p = os.path.abspath(folder or ".")
@@ -101,8 +112,6 @@ def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> No
     applies if jax has not been imported yet. A ``GLIBC_TUNABLES`` or device count the user set
     is kept.
     """
-    import os
-
     n = devices or os.cpu_count() or 1
     flag = f"--xla_force_host_platform_device_count={n}" if n > 1 else None
     env = dict(os.environ)
@@ -126,7 +135,6 @@ def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> No
 
 def git_commit() -> str:
     """Short hash of the checkout gtajax runs from ('' outside a git checkout): results name it."""
-    import os
     import subprocess
 
     try:

@@ -37,11 +37,14 @@ from __future__ import annotations
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+from gtajax.cli import UserError, git_commit, run_cli, start_line
 
-from gtajax.cli import UserError, git_commit, run_cli
+if __name__ == "__main__" and not {"-h", "--help"} & set(sys.argv[1:]):
+    start_line("gtajax.pretrain", "loading JAX, then random walks in the training kitchens")  # before JAX
+import jax  # noqa: E402 - after the start line
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
 from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.env.splits import split_kitchens
 from gtajax.learn import perception as P

@@ -69,6 +69,7 @@ Chunks are cut by size only (see ``_open_recording``), so the size does not depe
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import functools
 import json
@@ -83,6 +84,7 @@ from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 
+from gtajax import progress
 from gtajax.atomic import atomic_path, temp_name
 
 DEFAULTS: dict[str, object] = {
@@ -738,10 +740,11 @@ def record_replay(env, policy, out: str, episodes: int = 3, seed: int = 0, title
     scene = env.scenes[0]
     rng = np.random.default_rng(seed)
     rows: list[dict] = []
-    with atomic_path(out) as tmp:
+    with atomic_path(out) as tmp, contextlib.ExitStack() as stack:
         rec = _open_recording(tmp, "gtajax")
         try:
             log_kitchen(rec, scene)
+            bar = stack.enter_context(progress.task("episodes", total=episodes, unit="episode"))
             for e in range(episodes):
                 prefix = f"episode_{e}"
                 trajectory: list = []
@@ -760,6 +763,7 @@ def record_replay(env, policy, out: str, episodes: int = 3, seed: int = 0, title
                             f"end: success={s['success']} SPL={s['spl']:.3f} asks={s['asks']} "
                             f"(consecutive {s['consecutive_asks']}, vapid {s['vapid_asks']}, "
                             f"insignificant {s['insignificant_asks']})", level=rr.TextLogLevel.INFO))
+                bar.advance(note=f"(success {rows[-1]['success']})" if len(rows) > e else "")
             cfg = env.config
             head = f"{title}: {scene.name}, feedback={cfg.feedback}, η={cfg.teacher}, {cfg.resolution} px, seed {seed}"
             rec.log("summary", rr.TextDocument(_summary_markdown(rows, head), media_type=rr.MediaType.MARKDOWN),
@@ -917,10 +921,12 @@ def build(a: dict):
 def main(argv: list[str]) -> int:
     from gtajax.cli import run_cli
 
-    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,))
+    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,), name="gtajax.replay",
+                   what="loading JAX, then the kitchen")
 
 
 def _run(a: dict) -> None:
+    progress.configure()  # bars on a terminal, plain lines in a log: the kitchen, the episodes
     if a["metrics"]:
         out = check_out(a["out"] or "curves.rrd")
         logged, skipped = record_metrics(a["metrics"], out)

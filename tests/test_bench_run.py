@@ -71,6 +71,20 @@ def test_summary_scaling_and_limits(tmp_path):
     assert _positive(sc["train_flop_fraction"])
 
 
+def test_summary_reads_the_startup_benchmark(tmp_path):
+    ((label, argv),) = _commands("startup", False, tmp_path)
+    assert label == "startup" and argv[2] == "benchmarks.bench_startup" and "--quick" not in argv
+    (tmp_path / "startup.json").write_text(json.dumps({
+        "command": "python -m gtajax.train curriculum=semi25",
+        "train": [{"run": "cold", "first_line": 0.4, "first_update": 40.0},
+                  {"run": "warm", "first_line": 0.3, "first_update": 12.0}],
+        "gym_make": [{"gym_make": "first", "make_reset_s": 9.0}, {"gym_make": "second", "make_reset_s": 4.0}]}))
+    s = summarize(tmp_path)
+    assert s["startup_first_update_s"] == {"cold": 40.0, "warm": 12.0}
+    assert s["startup_first_line_s"] == {"cold": 0.4, "warm": 0.3}
+    assert s["gym_make_reset_s"] == 4.0 and s["startup_command"].endswith("curriculum=semi25")
+
+
 def test_summary_from_benchmark_json(tmp_path):
     (tmp_path / "env.json").write_text(json.dumps({"resolution": 32, "feedback": "segmentation",
                                                    "speedup_vs_reference": {"best_jax_steps_per_s": 1000.0,

@@ -11,6 +11,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16",
         "kitchens=[kitchen_06]", "total_steps=1024", "cpu_devices=1", "quiet=true"]
@@ -135,3 +137,22 @@ def test_progress_lines(capsys, monkeypatch):
             "both_seen teacher present: 40/40 episodes (13s)"]
     finally:
         progress.set_mode(saved)
+
+
+@pytest.mark.parametrize("module,args", [
+    ("gtajax.replay", ["kitchen=nope"]), ("gtajax.render", ["kitchen=nope"]),
+    ("gtajax.pretrain", ["resolution=7"]), ("experiments.tables", ["seeds=0"]),
+    ("experiments.curves", ["runs=/nonexistent"])])
+def test_every_command_says_it_started_first(module, args):
+    """Each key=value command prints ``<module>: starting`` first, at once, on stdout — and a bad
+    value found later (here, after JAX loaded) is still one line on stderr with exit status 2."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-m", module, *args], cwd=REPO, text=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1"))
+    first = p.stdout.readline()
+    t_first = time.perf_counter() - t0
+    out, err = p.communicate(timeout=300)
+    assert first.startswith(f"{module}: starting (pid "), (first, out, err)
+    assert t_first < 10.0, f"first line after {t_first:.1f}s"  # generous for a loaded CI machine; ≈ 0.3 s
+    err_lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 2 and len(err_lines) == 1 and err_lines[0].startswith("error: "), err

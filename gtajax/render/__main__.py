@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import sys
 
+from gtajax import progress
+
 DEFAULTS = {"kitchen": "kitchen_01", "out": "", "resolution": 256, "yaw": -1, "pitch": 1, "cell": -1, "seed": 0,
             "depth": False}
 
@@ -17,7 +19,8 @@ DEFAULTS = {"kitchen": "kitchen_01", "out": "", "resolution": 256, "yaw": -1, "p
 def main(argv: list[str]) -> int:
     from gtajax.cli import run_cli
 
-    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,))
+    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,), name="gtajax.render",
+                   what="loading JAX, then the kitchen")
 
 
 def _run(a: dict) -> None:
@@ -29,12 +32,14 @@ def _run(a: dict) -> None:
     from gtajax.scene import build_scene
     from gtajax.world.placement import sample_placement
 
-    scene = build_scene(a["kitchen"], a["resolution"], cache=False)  # one view: raycast directly
-    k = scene.kitchen
-    cell = k.start_cell if a["cell"] < 0 else a["cell"]
-    yaw = k.start_yaw if a["yaw"] < 0 else a["yaw"]
-    placement = None if a["seed"] < 0 else sample_placement(jax.random.PRNGKey(a["seed"]), len(scene.slots))
-    frame = render(scene, cell, yaw, a["pitch"], placement, cached=False)
+    progress.configure()
+    with progress.phase(f"building {a['kitchen']} and rendering one view"):
+        scene = build_scene(a["kitchen"], a["resolution"], cache=False)  # one view: raycast directly
+        k = scene.kitchen
+        cell = k.start_cell if a["cell"] < 0 else a["cell"]
+        yaw = k.start_yaw if a["yaw"] < 0 else a["yaw"]
+        placement = None if a["seed"] < 0 else sample_placement(jax.random.PRNGKey(a["seed"]), len(scene.slots))
+        frame = render(scene, cell, yaw, a["pitch"], placement, cached=False)
     out = a["out"] or f"{k.name}.png"
     Image.fromarray(frame.rgb).save(out)
     if a["depth"]:
