@@ -96,14 +96,11 @@ def _build_cache(st: StaticTables, cams, resolution: int):
 def goal_distances(kitchen: Kitchen, by_cat: np.ndarray) -> np.ndarray:
     """Metres from every navigable cell to the nearest cell of ``by_cat[c, :, s]``: ``[N, S, 7]``.
 
-    All-pairs BFS over the (connected) navigable cells, then a masked minimum per category; a
-    kitchen has a few hundred cells, so this is milliseconds to a second at load.
+    All-pairs BFS over the (connected) navigable cells, then a masked minimum per category.
     """
-    cells = kitchen.cells
-    d = np.stack([navigation.bfs_distances(kitchen.navigable, tuple(c))[cells[:, 0], cells[:, 1]]
-                  for c in cells]).astype(np.float64)  # [N, N] cells
+    d = navigation.all_pairs_distances(kitchen.navigable, kitchen.cells).astype(np.float64)  # [N, N] cells
     d[d < 0] = np.inf
-    out = np.empty((len(cells), by_cat.shape[2], by_cat.shape[0]))
+    out = np.empty((len(d), by_cat.shape[2], by_cat.shape[0]))
     for c in range(by_cat.shape[0]):
         out[:, :, c] = np.where(by_cat[c][None], d[:, :, None], np.inf).min(axis=1)
     return out * CELL

@@ -8,6 +8,7 @@ import json
 import statistics
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gtajax.world.kitchen_file import (
@@ -361,3 +362,23 @@ def test_stats_script_runs(capsys):
     assert STATS.main(["kitchen_01", "kitchen_15", "--map"]) == 0
     out = capsys.readouterr().out
     assert "kitchen_01" in out and "kitchen_15" in out and "median" in out and "S" in out
+
+
+@pytest.mark.parametrize("name", [f"kitchen_{i:02d}" for i in range(1, 16)])
+def test_all_pairs_distances_equal_one_bfs_per_cell(name):
+    """The scene build's all-sources BFS (navigation.all_pairs_distances, SPL's and the shaping's
+    geodesics) against the plain one-source-at-a-time BFS, on every built-in kitchen and on a
+    grid cut in two (unreachable pairs are -1)."""
+    from gtajax.world import navigation
+    from gtajax.world.kitchen import load_kitchen
+
+    k = load_kitchen(name)
+    c = k.cells
+    ref = np.stack([navigation.bfs_distances(k.navigable, tuple(x))[c[:, 0], c[:, 1]] for x in c])
+    assert np.array_equal(navigation.all_pairs_distances(k.navigable, c), ref)
+    split = k.navigable.copy()
+    split[:, split.shape[1] // 2] = False
+    cs = np.argwhere(split)
+    ref = np.stack([navigation.bfs_distances(split, tuple(x))[cs[:, 0], cs[:, 1]] for x in cs])
+    got = navigation.all_pairs_distances(split, cs)
+    assert np.array_equal(got, ref) and (got < 0).any()

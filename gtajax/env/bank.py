@@ -9,6 +9,8 @@ into the compiled program.
 
 from __future__ import annotations
 
+import concurrent.futures
+import os
 import time
 from typing import NamedTuple
 
@@ -54,19 +56,27 @@ def build_scenes(kitchens: list, resolution: int, disk_cache: bool = True) -> li
     folder = bank_cache.cache_dir() if disk_cache else None
     where = f"bank cache {folder}" if folder else "bank cache off"
     progress.say(f"kitchens: {len(kitchens)} at {resolution} px ({where})")
-    scenes, built, t0 = [], 0, time.perf_counter()
-    with progress.task("kitchens", total=len(kitchens), unit="kitchen") as task:
-        for k in kitchens:
-            if isinstance(k, Scene):
-                s = k
-            elif folder is not None:
-                s = bank_cache.cached_scene(k, resolution, folder=folder)
-            else:
-                s = build_scene(k, resolution)
+
+    def one(k) -> Scene:
+        if isinstance(k, Scene):
+            return k
+        if folder is not None:
+            return bank_cache.cached_scene(k, resolution, folder=folder)
+        return build_scene(k, resolution)
+
+    scenes: list = [None] * len(kitchens)
+    built, t0 = 0, time.perf_counter()
+    # one kitchen per core at a time: a build is mostly XLA compiles and raycasts, which run
+    # outside the GIL (the scenes and the cache files are the same as one after the other)
+    workers = max(1, min(len(kitchens), os.cpu_count() or 1))
+    with progress.task("kitchens", total=len(kitchens), unit="kitchen") as task, \
+            concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="gtajax-build") as pool:
+        futures = {pool.submit(one, k): i for i, k in enumerate(kitchens)}
+        for f in concurrent.futures.as_completed(futures):
+            s = scenes[futures[f]] = f.result()
             built += not s.from_cache
             how = "from the cache" if s.from_cache else "built"
             task.advance(f"{s.name} {how} in {s.build_seconds:.1f}s", postfix=f"{s.name} {how}")
-            scenes.append(s)
     progress.say(f"kitchens: {len(scenes)} ready in {time.perf_counter() - t0:.1f}s "
                  f"({built} built, {len(scenes) - built} from the cache)")
     return scenes

@@ -37,10 +37,13 @@ def slot_visibility(table: np.ndarray, origin: np.ndarray, voxel: float, cams: n
         return np.zeros((c, camera.POSES_PER_CELL, s), bool)
     tj = jnp.asarray(table)
     voxel = jnp.float32(voxel)
+    # every chunk ``chunk`` cameras (the last one padded with copies of its last camera): one
+    # compile per kitchen, not two
+    padded = np.concatenate([cams, np.repeat(cams[-1:], (-c) % chunk, axis=0)])
     occ = np.concatenate(
-        [np.asarray(_occlusion(tj, jnp.asarray(origin), voxel, jnp.asarray(cams[i : i + chunk]), jnp.asarray(points)))
+        [np.asarray(_occlusion(tj, jnp.asarray(origin), voxel, jnp.asarray(padded[i : i + chunk]), jnp.asarray(points)))
          for i in range(0, c, chunk)]
-    )
+    )[:c]
     rel = points[None, :, :] - cams[:, None, :]  # [C, S, 3]
     tan = np.tan(np.radians(camera.FOV_DEG) / 2)
     out = np.zeros((c, camera.POSES_PER_CELL, s), bool)

@@ -75,6 +75,33 @@ def bfs_distances(nav: np.ndarray, start: tuple[int, int]) -> np.ndarray:
     return dist
 
 
+def all_pairs_distances(nav: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Geodesic distance in cells between every pair of ``cells`` over ``nav`` (4-connected):
+    int64 ``[N, N]``, -1 where unreachable; row ``i`` equals ``bfs_distances(nav, cells[i])`` at
+    ``cells``.  Every source's BFS at once: a wave reaches the free neighbours of the last one
+    (one gather over the four neighbours), not N Python BFS loops."""
+    n = len(cells)
+    index = -np.ones(nav.shape, np.int64)
+    index[cells[:, 0], cells[:, 1]] = np.arange(n)
+    ncx, ncz = nav.shape
+    nbr = np.full((n, len(YAW_STEPS)), n, np.int64)  # n = "no neighbour" (a column of False)
+    for y, (di, dj) in enumerate(YAW_STEPS):
+        a, b = cells[:, 0] + di, cells[:, 1] + dj
+        ok = (a >= 0) & (a < ncx) & (b >= 0) & (b < ncz)
+        ok[ok] &= nav[a[ok], b[ok]]
+        nbr[ok, y] = index[a[ok], b[ok]]
+    dist = np.full((n, n), -1, np.int64)
+    np.fill_diagonal(dist, 0)
+    frontier = np.eye(n, dtype=bool)
+    d = 0
+    while frontier.any():
+        d += 1
+        padded = np.concatenate([frontier, np.zeros((n, 1), bool)], axis=1)
+        frontier = padded[:, nbr].any(axis=2) & (dist < 0)
+        dist[frontier] = d
+    return dist
+
+
 def move_table(nav: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """int32 [N, 4]: index (into ``cells``) reached by MoveAhead at each yaw; itself when blocked."""
     index = -np.ones(nav.shape, np.int64)
