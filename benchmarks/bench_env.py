@@ -67,6 +67,7 @@ FULL = dict(
     reference_envs=16,
     reference_seconds=10.0,
     repeats=3,
+    limits_batch=4096,  # the batch whose FLOPs and bytes are set against the machine's ceilings
 )
 QUICK = dict(
     split="both_seen",
@@ -83,6 +84,7 @@ QUICK = dict(
     reference_envs=2,
     reference_seconds=0.5,
     repeats=2,
+    limits_batch=None,  # the largest
 )
 
 
@@ -196,6 +198,37 @@ def time_jax(env, batch, steps, repeats, seed=0, devices=1):
         "compile_and_first_call_s": compile_s,
         "episodes_ended_per_call": episodes / repeats,
     }
+
+
+def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -> dict:
+    """The env's cost against this machine's limits at ``batch`` envs (issue 25): FLOPs and bytes
+    per env step of the compiled scan (XLA's cost analysis, loop bodies × trip counts:
+    ``benchmarks/xla_cost.py``; under ``shard_map`` one device's program, × devices), per pixel,
+    and the fractions of the measured matmul FLOP rate and stream bandwidth that ``sps`` steps/s
+    reach.  XLA's "bytes accessed" counts every post-fusion op's operands and result and ignores
+    caches: an upper bound on the traffic, whose fraction may exceed 1 when the working set stays
+    in cache."""
+    from benchmarks.bench_machine import measure
+    from benchmarks.xla_cost import program_cost
+
+    params = env.default_params()
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), batch), params)
+    mesh = _mesh(batch, devices)
+    fn = rollout_fn(env, steps, mesh)
+    cost = program_cost(fn.lower(jax.random.PRNGKey(1), states, params).compile())
+    nd = 1 if mesh is None else mesh.size
+    n = batch * steps
+    pixels = env.config.resolution ** 2
+    flops, nbytes = cost["flops"] * nd / n, cost["bytes accessed"] * nd / n
+    m = measure(n=512, mem_mb=32, repeats=2, devices=jax.devices()) if quick else \
+        measure(n=2048, mem_mb=512, repeats=5, devices=jax.devices())
+    gflops, gbs = flops * sps / 1e9, nbytes * sps / 1e9
+    return {"batch": batch, "devices": nd, "steps_per_s": sps, "flops_per_step": flops, "bytes_per_step": nbytes,
+            "flops_per_pixel": flops / pixels, "bytes_per_pixel": nbytes / pixels,
+            "loop_aware": cost["loop_aware"], "matmul_gflops": m["matmul_gflops"],
+            "memory_gb_per_s": m["memory_gb_per_s"], "gflops_achieved": gflops,
+            "flop_fraction": gflops / m["matmul_gflops"], "gb_per_s_achieved": gbs,
+            "bytes_fraction": gbs / m["memory_gb_per_s"]}
 
 
 class _MapOff:
@@ -382,6 +415,15 @@ def main(argv=None) -> int:
         result["speedup_vs_reference"]["best_gym_ratio"] = g["steps_per_s_median"] / ref["steps_per_s"]
     print(f"speed-up over the NumPy reference: {result['speedup_vs_reference']['ratio']:,.0f}× "
           f"(jax scan, {best['batch']} envs)")
+    big = max(jax_rows, key=lambda r: r["batch"]) if cfg["limits_batch"] is None else \
+        next(r for r in jax_rows if r["batch"] == cfg["limits_batch"])
+    lim = result["limits"] = limits(env, big["batch"], big["scan_steps"], nd, big["steps_per_s_median"], args.quick)
+    print(f"the limit at {lim['batch']} envs: {lim['flops_per_step'] / 1e3:,.0f} kFLOP and {lim['bytes_per_step'] / 1e3:,.0f} kB "
+          f"(XLA's bytes accessed) per step = {lim['flops_per_pixel']:,.0f} FLOP / {lim['bytes_per_pixel']:,.0f} B per "
+          f"pixel; at {lim['steps_per_s']:,.0f} steps/s {lim['gflops_achieved']:.1f} GFLOP/s = "
+          f"{100 * lim['flop_fraction']:.1f} % of the matmul peak ({lim['matmul_gflops']:.0f}), "
+          f"{lim['gb_per_s_achieved']:.1f} GB/s = {100 * lim['bytes_fraction']:.0f} % of the stream bandwidth "
+          f"({lim['memory_gb_per_s']:.1f})", flush=True)
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     result["load_average_end"] = list(os.getloadavg())
     result["total_seconds"] = time.perf_counter() - t_start

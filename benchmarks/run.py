@@ -95,6 +95,8 @@ def scaling(env, train, train_1dev, mach) -> dict:
             sc["train_bytes_fraction_1dev"] = one["ceiling"].get("train_bytes_fraction")
         sc["flops_per_step"] = r.get("flops_per_step")
         sc["bytes_per_step"] = r.get("bytes_per_step")
+    if env and env.get("limits"):
+        sc["env_limits"] = env["limits"]
     if env:
         sps = env.get("speedup_vs_reference", {}).get("best_jax_steps_per_s")
         ob = _obs_bytes(env)
@@ -123,13 +125,15 @@ def summarize(out: Path) -> dict:
         best_row = next((r for r in env.get("jax", []) if r.get("batch") == sp.get("best_jax_batch")), {})
         s["env_settings"]["devices"] = best_row.get("devices", 1)
     if peers:
-        rows = [r for r in peers["rows"] if r.get("steps_per_s")]
+        rows = [r for r in peers["rows"] if r.get("steps_per_s") and not r["peer"].startswith("gtajax")]
         best = {}
         for r in rows:
             best[r["peer"]] = max(best.get(r["peer"], 0.0), r["steps_per_s"])
         s["peer_steps_per_s"] = best
         if s.get("env_steps_per_s") and best:
             s["gtajax_over_peer"] = {k: s["env_steps_per_s"] / v for k, v in best.items()}
+        # gtajax's step timed in the peers' process, batch by batch (one device each)
+        s["gtajax_over_peer_same_process"] = peers.get("gtajax_over_peer_same_process")
     if train and train.get("results"):
         r = max(train["results"], key=lambda x: x.get("sps", 0))
         s["train_steps_per_s"] = r.get("sps")
@@ -165,6 +169,11 @@ def _scaling_lines(sc: dict) -> str:
                      f"{f(sc.get('train_gb_per_s_achieved'), '.2f')} GB/s = "
                      f"{f(100 * sc['train_bytes_fraction'] if sc.get('train_bytes_fraction') else None, '.1f')} % "
                      f"of the stream bandwidth ({f(sc.get('memory_gb_per_s'), '.1f')})")
+    if sc.get("env_limits"):
+        e = sc["env_limits"]
+        lines.append(f"env at {e['batch']} envs: {e['flops_per_pixel']:.0f} FLOP and {e['bytes_per_pixel']:.0f} B "
+                     f"(XLA's bytes accessed) per pixel; {100 * e['flop_fraction']:.1f} % of the matmul peak, "
+                     f"{100 * e['bytes_fraction']:.0f} % of the stream bandwidth")
     if "env_bytes_fraction" in sc:
         eb = sc.get("env_bytes_fraction")
         lines.append(f"env writes {f(sc.get('env_obs_bytes_per_step'), '.0f')} B of observation per step: "

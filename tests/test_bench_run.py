@@ -90,12 +90,16 @@ def test_summary_from_benchmark_json(tmp_path):
                                                    "speedup_vs_reference": {"best_jax_steps_per_s": 1000.0,
                                                                             "best_jax_batch": 64, "ratio": 10.0}}))
     (tmp_path / "peers.json").write_text(json.dumps({"rows": [{"peer": "p", "batch": 64, "steps_per_s": 500.0},
-                                                              {"peer": "p", "batch": 256, "steps_per_s": 2000.0}]}))
+                                                              {"peer": "p", "batch": 256, "steps_per_s": 2000.0},
+                                                              {"peer": "gtajax ObjectNav", "batch": 64,
+                                                               "steps_per_s": 9e9}],
+                                                     "gtajax_over_peer_same_process": {"p": {"64": 1.5}}}))
     (tmp_path / "train.json").write_text(json.dumps({"results": [{"sps": 5000.0, "num_envs": 8},
                                                                  {"sps": 10000.0, "num_envs": 16}]}))
     s = summarize(tmp_path)
     assert s["env_steps_per_s"] == 1000.0 and s["speedup_vs_numpy"] == 10.0
-    assert s["peer_steps_per_s"] == {"p": 2000.0} and s["gtajax_over_peer"] == {"p": 0.5}
+    assert s["peer_steps_per_s"] == {"p": 2000.0} and s["gtajax_over_peer"] == {"p": 0.5}  # gtajax is no peer
+    assert s["gtajax_over_peer_same_process"] == {"p": {"64": 1.5}}
     assert s["train_steps_per_s"] == 10000.0 and s["train_settings"]["num_envs"] == 16
     assert abs(s["minutes_per_10M"] - 1e7 / 1e4 / 60) < 1e-9
 
