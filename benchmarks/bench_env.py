@@ -214,6 +214,11 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     params = env.default_params()
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), batch), params)
     mesh = _mesh(batch, devices)
+    if mesh is not None:  # laid out as time_jax lays them out: the program is the same
+        from jax.sharding import NamedSharding, PartitionSpec as P
+
+        states = jax.device_put(states, NamedSharding(mesh, P("d")))
+        params = jax.device_put(params, NamedSharding(mesh, P()))
     fn = rollout_fn(env, steps, mesh)
     cost = program_cost(fn.lower(jax.random.PRNGKey(1), states, params).compile())
     nd = 1 if mesh is None else mesh.size

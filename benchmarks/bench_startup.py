@@ -125,6 +125,10 @@ def time_gym(kwargs: dict, caches: Path) -> dict:
 
 def main(argv=None) -> int:
     a = parse(argv)
+    # the machine's state (it drifts up to 2x within minutes here): its matmul and stream rates now
+    from benchmarks.bench_machine import measure
+
+    ceiling = measure(n=512, mem_mb=32, repeats=2) if a.quick else measure(n=2048, mem_mb=512, repeats=3)
     rows, gym_rows = [], []
     with tempfile.TemporaryDirectory(prefix="gtajax-startup-") as tmp:
         caches = Path(tmp) / "caches"
@@ -142,9 +146,11 @@ def main(argv=None) -> int:
     command = "python -m gtajax.train curriculum=" + a.curriculum + (" " + " ".join(extra) if extra else "")
     result = {"benchmark": "startup", "quick": a.quick, "command": command, "train": rows, "gym_make": gym_rows,
               "load_avg": os.getloadavg()[0], "machine": machine(),
+              "ceiling": {k: ceiling[k] for k in ("matmul_gflops", "memory_gb_per_s")},
               "targets": {"warm_first_update_s": 15, "cold_first_update_s": 45, "gym_make_warm_s": 5}}
     out = write_json(Path(a.out).name, result, Path(a.out).parent)
-    print(f"{command}: seconds from launch")
+    print(f"{command}: seconds from launch (matmul {ceiling['matmul_gflops']:.0f} GFLOP/s, "
+          f"stream {ceiling['memory_gb_per_s']:.1f} GB/s just before)")
     print(table(rows, ["run", "first_line", "kitchens_ready", "compiled", "first_update"]))
     print("gymnasium.make('gtajax/ObjectNav-v0') + reset, fresh process, warm bank cache: seconds")
     print(table(gym_rows, ["gym_make", "import_s", "make_s", "reset_s", "make_reset_s", "process_s"]))

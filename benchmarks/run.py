@@ -146,6 +146,7 @@ def summarize(out: Path) -> dict:
         s["startup_first_line_s"] = {k: r.get("first_line") for k, r in runs.items()}
         gm = startup.get("gym_make") or []
         s["gym_make_reset_s"] = gm[-1].get("make_reset_s") if gm else None
+        s["gym_make_s"] = gm[-1].get("make_s") if gm else None
         s["startup_command"] = startup.get("command")
     if mach:
         s["machine_matmul_gflops"] = mach.get("matmul_gflops")
@@ -178,6 +179,69 @@ def _scaling_lines(sc: dict) -> str:
         eb = sc.get("env_bytes_fraction")
         lines.append(f"env writes {f(sc.get('env_obs_bytes_per_step'), '.0f')} B of observation per step: "
                      f"{f(100 * eb if eb is not None else None, '.2f')} % of the memory bandwidth")
+    return "\n".join(lines)
+
+
+def _env_rows(out: Path) -> dict:
+    env = _load(out, "env") or {}
+    return {"2dev": {r["batch"]: r["steps_per_s_median"] for r in env.get("jax", [])},
+            "1dev": {r["batch"]: r["steps_per_s_median"] for r in env.get("jax_1dev", [])},
+            "hires": {r["resolution"]: r["steps_per_s_median"] for r in env.get("hires", [])}}
+
+
+def headline(out: Path) -> str:
+    """The README's performance table: a Markdown table of the headline figures in ``out``'s
+    JSON, each beside the issues' target (``–`` where a benchmark has not run)."""
+    s = summarize(out)
+    sc = s.get("scaling") or {}
+    rows = []
+
+    def k(v, unit=""):
+        if not isinstance(v, (int, float)):
+            return "–"
+        return f"{v / 1e3:.2f} K{unit}" if v < 1e4 else f"{v / 1e3:,.0f} K{unit}"
+
+    env = _env_rows(out)
+    e4 = env["2dev"].get(4096)
+    rows.append(("env steps/s, 32 px, 4096 envs, segmentation + Φ + auto-reset, 2 devices (1 device)",
+                 f"{k(e4)} ({k(env['1dev'].get(4096))}); best batch {s.get('env_batch', '–')}: {k(s.get('env_steps_per_s'))}",
+                 "≥ 300 K"))
+    rows.append(("env steps/s, 64 px / 128 px, 4096 envs", f"{k(env['hires'].get(64))} / {k(env['hires'].get(128))}",
+                 "64 px ≥ 100 K"))
+    lim = sc.get("env_limits")
+    if lim:
+        rows.append(("env cost per step at 4096 envs (XLA cost analysis)",
+                     f"{lim['flops_per_pixel']:,.0f} FLOP and {lim['bytes_per_pixel']:,.0f} B accessed per pixel: "
+                     f"{100 * lim['flop_fraction']:.0f} % of the matmul rate, {100 * lim['bytes_fraction']:.0f} % of the "
+                     "stream bandwidth (bytes ignore caches)", "the gap as a number"))
+    if s.get("speedup_vs_numpy"):
+        rows.append(("the batch over the NumPy one-env-at-a-time reference", f"{s['speedup_vs_numpy']:,.0f}×", "≥ 100×"))
+    same = s.get("gtajax_over_peer_same_process") or {}
+    for peer, by_batch in sorted(same.items()):
+        r = by_batch.get("4096")
+        if r is not None:
+            rows.append((f"gtajax ÷ {peer}, same process, 4096 envs, 1 device", f"{r:.2f}×",
+                         "≥ 2× (rgb)" if "rgb" in peer else ""))
+    if s.get("train_steps_per_s"):
+        tps = sc.get("train_steps_per_s", {})
+        rows.append(("PPO training, the defaults (512 envs × 32 steps), env steps/s on 2 devices (1)",
+                     f"{k(s['train_steps_per_s'])} ({k(tps.get('1'))}) ⇒ {s['minutes_per_10M']:.1f} min per 10M",
+                     "10M ≤ 20 min"))
+        if sc.get("train_flop_fraction"):
+            rows.append(("training against the limits", f"{100 * sc['train_flop_fraction']:.0f} % of the matmul rate, "
+                         f"{100 * sc['train_bytes_fraction']:.0f} % of the stream bandwidth", ""))
+    st = s.get("startup_first_update_s")
+    if st:
+        rows.append((f"`{s.get('startup_command')}` to its first update, cold / warm caches",
+                     f"{st.get('cold', '–')} s / {st.get('warm', '–')} s (first line {s['startup_first_line_s'].get('cold')} s)",
+                     "≤ 45 s / ≤ 15 s"))
+        rows.append(("`gymnasium.make` / + `reset`, one env, warm caches", f"{s.get('gym_make_s')} s / "
+                     f"{s.get('gym_make_reset_s')} s", "make ≤ 5 s"))
+    if s.get("machine_matmul_gflops"):
+        rows.append(("this machine (bench_machine)", f"matmul {s['machine_matmul_gflops']:.0f} GFLOP/s, stream "
+                     f"{s['machine_memory_gb_per_s']:.1f} GB/s", ""))
+    lines = ["| what | figure | target |", "| --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines)
 
 
@@ -221,6 +285,7 @@ def _run(a: dict) -> int:
     sc = summary["figures"].get("scaling")
     if sc:
         print(_scaling_lines(sc))
+    print(headline(out))
     if any(t["exit"] != 0 for t in timings):
         return 1
     empty = [w for w in (unmeasured(n, out) for n in names) if w]
