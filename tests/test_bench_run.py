@@ -78,8 +78,14 @@ def test_summary_reads_the_startup_benchmark(tmp_path):
         "command": "python -m gtajax.train curriculum=semi25",
         "train": [{"run": "cold", "first_line": 0.4, "first_update": 40.0},
                   {"run": "warm", "first_line": 0.3, "first_update": 12.0}],
-        "gym_make": [{"gym_make": "first", "make_reset_s": 9.0}, {"gym_make": "second", "make_reset_s": 4.0}]}))
+        "gym_make": [{"gym_make": "first", "make_reset_s": 9.0}, {"gym_make": "second", "make_reset_s": 4.0,
+                                                                 "make_s": 2.0}]}))
     s = summarize(tmp_path)
+    assert s["gym_make_s"] == 2.0
+    from benchmarks.run import headline
+
+    table = headline(tmp_path)  # the README's table: what ran is there, what did not is "–"
+    assert "| 40.0 s / 12.0 s (first line 0.4 s) | ≤ 45 s / ≤ 15 s |" in table and "| – (–)" in table
     assert s["startup_first_update_s"] == {"cold": 40.0, "warm": 12.0}
     assert s["startup_first_line_s"] == {"cold": 0.4, "warm": 0.3}
     assert s["gym_make_reset_s"] == 4.0 and s["startup_command"].endswith("curriculum=semi25")

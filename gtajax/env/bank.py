@@ -69,14 +69,17 @@ def build_scenes(kitchens: list, resolution: int, disk_cache: bool = True) -> li
     # one kitchen per core at a time: a build is mostly XLA compiles and raycasts, which run
     # outside the GIL (the scenes and the cache files are the same as one after the other)
     workers = max(1, min(len(kitchens), os.cpu_count() or 1))
-    with progress.task("kitchens", total=len(kitchens), unit="kitchen") as task, \
-            concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="gtajax-build") as pool:
-        futures = {pool.submit(one, k): i for i, k in enumerate(kitchens)}
-        for f in concurrent.futures.as_completed(futures):
-            s = scenes[futures[f]] = f.result()
-            built += not s.from_cache
-            how = "from the cache" if s.from_cache else "built"
-            task.advance(f"{s.name} {how} in {s.build_seconds:.1f}s", postfix=f"{s.name} {how}")
+    pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="gtajax-build")
+    try:
+        with progress.task("kitchens", total=len(kitchens), unit="kitchen") as task:
+            futures = {pool.submit(one, k): i for i, k in enumerate(kitchens)}
+            for f in concurrent.futures.as_completed(futures):
+                s = scenes[futures[f]] = f.result()
+                built += not s.from_cache
+                how = "from the cache" if s.from_cache else "built"
+                task.advance(f"{s.name} {how} in {s.build_seconds:.1f}s", postfix=f"{s.name} {how}")
+    finally:  # a bad kitchen or Ctrl-C: the kitchens not yet started are not built
+        pool.shutdown(wait=True, cancel_futures=True)
     progress.say(f"kitchens: {len(scenes)} ready in {time.perf_counter() - t0:.1f}s "
                  f"({built} built, {len(scenes) - built} from the cache)")
     return scenes
