@@ -54,7 +54,6 @@ def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) ->
     inc(x).block_until_ready()
     sec_m = timeit(lambda: inc(x).block_until_ready(), repeats)
     gbs = 2 * x.nbytes / sec_m / 1e9
-    del a, b, x
     return {"matmul_n": n, "matmul_gflops": gflops, "memory_mb": mem_mb, "memory_gb_per_s": gbs,
             "ceiling_devices": max(len(devices), 1)}
 

@@ -18,7 +18,6 @@ from gtajax.world.kitchen_file import (
     load_kitchen_file,
     parse_kitchen,
 )
-from gtajax.world.materials import BUILTIN_MATERIALS
 from gtajax.world.spec import CELL, KitchenError, KitchenSpec
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -106,7 +106,7 @@ def raycast(table: jax.Array, origin: jax.Array, direction: jax.Array, max_steps
         return p, idx
 
     def cond(state):
-        i, t, done = state[0], state[1], state[2]
+        i, done = state[0], state[2]
         return (i < max_steps) & ~jnp.all(done)
 
     def body(state):
