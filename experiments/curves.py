@@ -75,7 +75,7 @@ def table(runs: list[tuple[str, list[dict]]], marks: list[int], window: int) -> 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv), name="experiments.curves")
+    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv))  # no start line: it prints its table at once
 
 
 def _run(a: dict, argv: list[str]) -> int:

@@ -141,11 +141,11 @@ def test_progress_lines(capsys, monkeypatch):
 
 @pytest.mark.parametrize("module,args", [
     ("gtajax.replay", ["kitchen=nope"]), ("gtajax.render", ["kitchen=nope"]),
-    ("gtajax.pretrain", ["resolution=7"]), ("experiments.tables", ["seeds=0"]),
-    ("experiments.curves", ["runs=/nonexistent"])])
+    ("gtajax.pretrain", ["resolution=7"]), ("experiments.tables", ["seeds=0"])])
 def test_every_command_says_it_started_first(module, args):
     """Each key=value command prints ``<module>: starting`` first, at once, on stdout — and a bad
-    value found later (here, after JAX loaded) is still one line on stderr with exit status 2."""
+    value found later (here, after JAX loaded) is still one line on stderr with exit status 2.
+    (``experiments.curves`` has none: it prints its table, which may be redirected, at once.)"""
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-m", module, *args], cwd=REPO, text=True, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1"))
