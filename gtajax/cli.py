@@ -105,8 +105,8 @@ def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> No
     (0 = one per core; 1 = the default single device): how ``python -m gtajax.train`` and the
     benchmarks run.
 
-    Fresh large buffers fault in 2 MB pages instead of 4 KB ones (docs/performance_notes.md: 1.7× on
-    rendering here), and a batch split over one device per core uses both cores. Both settings
+    Fresh large buffers fault in 2 MB pages instead of 4 KB ones (docs/choices.md, "Measured
+    reasons"), and a batch split over one device per core uses both cores. Both settings
     are read when the process starts, hence the re-exec, of ``argv`` (default: the original
     command line). ``GTAJAX_NO_REEXEC=1`` opts out (tests set it); the device count then still
     applies if jax has not been imported yet. A ``GLIBC_TUNABLES`` or device count the user set

@@ -4,8 +4,9 @@ Parameters are dicts of float32 arrays; every ``*_apply`` is a pure function.
 
 The convolution is "patch-matmul": a k x k convolution with stride k over
 non-overlapping patches is ``space_to_depth`` (a reshape + transpose) followed by one
-matmul. On this 2-core CPU it measured 4-15x faster than ``lax.conv_general_dilated``
-(see docs/performance_notes.md, "The policy"). The flattened patch order is (dy, dx, channel),
+matmul, which XLA's CPU backend differentiates far faster than ``lax.conv_general_dilated``
+(docs/choices.md, "Measured reasons"; the frozen encoder's overlapping 3x3 conv, which is never
+differentiated in training, is the exception). The flattened patch order is (dy, dx, channel),
 the same as an HWIO kernel reshaped to ``[k*k*C_in, C_out]``.
 """
 from __future__ import annotations

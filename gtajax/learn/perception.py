@@ -84,8 +84,9 @@ def decode(pixels):
 def _conv3x3(p, h):
     """Zero-padded 3x3 convolution; ``p["w"]`` is ``[9*C, C']`` in (dy, dx, c) order.
 
-    XLA's convolution rather than one matmul over the 9 shifted copies concatenated: on the
-    CPU the concatenation feeding the dot runs several times slower (same weights, same sums)."""
+    XLA's convolution rather than one matmul over the 9 shifted copies concatenated, which the
+    CPU backend runs several times slower (same weights, same sums; docs/choices.md, "Measured
+    reasons")."""
     w = p["w"].reshape(3, 3, h.shape[-1], -1)
     y = jax.lax.conv_general_dilated(h, w, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
     return y + p["b"]

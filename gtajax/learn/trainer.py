@@ -539,9 +539,9 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
 
         def epoch(carry, k):
             # Shuffle whole env sequences once per epoch into [M, T, mbs, ...] and scan over
-            # the minibatches. (A per-minibatch jnp.take gets fused into every consumer of the
-            # pixels -- the decode re-ran the gather's index math per channel: 27 ms of a
-            # 40 ms step. One bulk gather per epoch is a plain copy.)
+            # the minibatches: a per-minibatch jnp.take gets fused into every consumer of the
+            # pixels (the decode re-runs the gather's index math per channel); one bulk gather
+            # per epoch is a plain copy (docs/choices.md, "Measured reasons").
             if M == 1:
                 return minibatch(carry, dict(data, hidden0=h0))
             sel = jax.random.permutation(k, Bl).reshape(M, mbs)

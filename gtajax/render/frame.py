@@ -79,8 +79,8 @@ def packed_view(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, placement
 
     The whole frame is one fenced computation (:func:`gtajax.render.packed.fenced`): the gather
     from the cache fuses into the pixel pass, the pass writes its result in place, and consumers
-    read the buffer instead of re-running the ray–box chain (measured: ×1.5 frames/s at 32 px
-    against fencing the packed result with a copy)."""
+    read the buffer instead of re-running the ray–box chain (docs/choices.md, "Measured
+    reasons")."""
 
     def body(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target):
         tables = ray_tables(resolution)

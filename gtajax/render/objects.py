@@ -12,8 +12,8 @@ intersection, no sampling.  The depth test against the frame's current depth com
 in any order.  Small objects also leave their area coverage in the colour (anti-aliasing), so a
 target a pixel wide still changes the image even where no pixel centre hits it, and
 :func:`subpixel_label` gives such an object the pixel holding its projected centre, so the
-teacher's mask can show it (a per-pixel splat after the loop, via dynamic slices, was tried: the
-batched scatter made the frame 2.5× slower).
+teacher's mask can show it (a per-pixel splat after the loop, via dynamic slices, was tried and
+was slower: docs/choices.md, "Measured reasons").
 
 Three stages: :func:`object_scalars` reduces each box to a few numbers (its camera-aligned extent,
 projected rectangle, face colours, whether it can be in view), fenced into one small buffer;

@@ -9,7 +9,7 @@ Training frames travel as one ``uint32`` per pixel::
 
 Composing a frame is a long chain of cheap element-wise selects; XLA on CPU happily fuses such a
 chain into *every* consumer, so reading colour, depth and mask separately would re-run the whole
-ray–box chain once per channel (measured here: 45 K frames/s packed vs 1 K unpacked).
+ray–box chain once per channel (docs/choices.md, "Measured reasons").
 A ``lax.cond`` with a run-time predicate is a fusion boundary XLA keeps (``lax.optimization_barrier``
 is not, on CPU), and a ``custom_vmap`` rule lifts it to the whole batch so it survives ``vmap``.
 ``fenced`` runs a whole computation as the cond's body (the frame: ``frame.packed_view``), so its
