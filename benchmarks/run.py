@@ -196,6 +196,9 @@ def headline(out: Path) -> str:
     sc = s.get("scaling") or {}
     rows = []
 
+    def f(v, fmt):  # a figure, or "–" where the benchmark did not measure it
+        return format(v, fmt) if isinstance(v, (int, float)) else "–"
+
     def k(v, unit=""):
         if not isinstance(v, (int, float)):
             return "–"
@@ -211,35 +214,36 @@ def headline(out: Path) -> str:
     lim = sc.get("env_limits")
     if lim:
         rows.append(("env cost per step at 4096 envs (XLA cost analysis)",
-                     f"{lim['flops_per_pixel']:,.0f} FLOP and {lim['bytes_per_pixel']:,.0f} B accessed per pixel: "
-                     f"{100 * lim['flop_fraction']:.0f} % of the matmul rate, {100 * lim['bytes_fraction']:.0f} % of the "
+                     f"{f(lim.get('flops_per_pixel'), ',.0f')} FLOP and {f(lim.get('bytes_per_pixel'), ',.0f')} B accessed per pixel: "
+                     f"{f(100 * lim['flop_fraction'] if lim.get('flop_fraction') else None, '.0f')} % of the matmul rate, "
+                     f"{f(100 * lim['bytes_fraction'] if lim.get('bytes_fraction') else None, '.0f')} % of the "
                      "stream bandwidth (bytes ignore caches)", "the gap as a number"))
     if s.get("speedup_vs_numpy"):
-        rows.append(("the batch over the NumPy one-env-at-a-time reference", f"{s['speedup_vs_numpy']:,.0f}×", "≥ 100×"))
+        rows.append(("the batch over the NumPy one-env-at-a-time reference", f"{f(s['speedup_vs_numpy'], ',.0f')}×", "≥ 100×"))
     same = s.get("gtajax_over_peer_same_process") or {}
     for peer, by_batch in sorted(same.items()):
         r = by_batch.get("4096")
         if r is not None:
-            rows.append((f"gtajax ÷ {peer}, same process, 4096 envs, 1 device", f"{r:.2f}×",
+            rows.append((f"gtajax ÷ {peer}, same process, 4096 envs, 1 device", f"{f(r, '.2f')}×",
                          "≥ 2× (rgb)" if "rgb" in peer else ""))
     if s.get("train_steps_per_s"):
         tps = sc.get("train_steps_per_s", {})
         rows.append(("PPO training, the defaults (512 envs × 32 steps), env steps/s on 2 devices (1)",
-                     f"{k(s['train_steps_per_s'])} ({k(tps.get('1'))}) ⇒ {s['minutes_per_10M']:.1f} min per 10M",
+                     f"{k(s['train_steps_per_s'])} ({k(tps.get('1'))}) ⇒ {f(s.get('minutes_per_10M'), '.1f')} min per 10M",
                      "10M ≤ 20 min"))
         if sc.get("train_flop_fraction"):
             rows.append(("training against the limits", f"{100 * sc['train_flop_fraction']:.0f} % of the matmul rate, "
-                         f"{100 * sc['train_bytes_fraction']:.0f} % of the stream bandwidth", ""))
+                         f"{f(100 * sc['train_bytes_fraction'] if sc.get('train_bytes_fraction') else None, '.0f')} % of the stream bandwidth", ""))
     st = s.get("startup_first_update_s")
     if st:
         rows.append((f"`{s.get('startup_command')}` to its first update, cold / warm caches",
-                     f"{st.get('cold', '–')} s / {st.get('warm', '–')} s (first line {s['startup_first_line_s'].get('cold')} s)",
+                     f"{st.get('cold', '–')} s / {st.get('warm', '–')} s (first line {(s.get('startup_first_line_s') or {}).get('cold', '–')} s)",
                      "≤ 45 s / ≤ 15 s"))
         rows.append(("`gymnasium.make` / + `reset`, one env, warm caches", f"{s.get('gym_make_s')} s / "
                      f"{s.get('gym_make_reset_s')} s", "make ≤ 5 s"))
     if s.get("machine_matmul_gflops"):
-        rows.append(("this machine (bench_machine)", f"matmul {s['machine_matmul_gflops']:.0f} GFLOP/s, stream "
-                     f"{s['machine_memory_gb_per_s']:.1f} GB/s", ""))
+        rows.append(("this machine (bench_machine)", f"matmul {f(s['machine_matmul_gflops'], '.0f')} GFLOP/s, stream "
+                     f"{f(s.get('machine_memory_gb_per_s'), '.1f')} GB/s", ""))
     lines = ["| what | figure | target |", "| --- | --- | --- |"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines)

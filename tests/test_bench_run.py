@@ -86,6 +86,11 @@ def test_summary_reads_the_startup_benchmark(tmp_path):
 
     table = headline(tmp_path)  # the README's table: what ran is there, what did not is "–"
     assert "| 40.0 s / 12.0 s (first line 0.4 s) | ≤ 45 s / ≤ 15 s |" in table and "| – (–)" in table
+    # partial benchmark files (a figure missing) still make a table
+    (tmp_path / "machine.json").write_text(json.dumps({"matmul_gflops": 1.0}))
+    (tmp_path / "train.json").write_text(json.dumps({"results": [{"sps": 5000.0, "num_envs": 8}]}))
+    table = headline(tmp_path)
+    assert "matmul 1 GFLOP/s, stream – GB/s" in table and "5.00 K (–) ⇒ 33.3 min per 10M" in table
     assert s["startup_first_update_s"] == {"cold": 40.0, "warm": 12.0}
     assert s["startup_first_line_s"] == {"cold": 0.4, "warm": 0.3}
     assert s["gym_make_reset_s"] == 4.0 and s["startup_command"].endswith("curriculum=semi25")
