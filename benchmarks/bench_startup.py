@@ -76,11 +76,11 @@ def _env(caches: Path) -> dict:
     return env
 
 
-def time_train(args: list[str], caches: Path, timeout: float) -> dict:
-    """Seconds from launch to each milestone line of one ``python -m gtajax.train`` run, which
-    is then stopped (its first update is all that is timed)."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-m", "gtajax.train", *args], cwd=ROOT, env=_env(caches), text=True,
+def start_train(args: list[str], env: dict):
+    """``python -m gtajax.train *args`` started in the background: ``(process, lines)``, where
+    ``lines`` receives ``(arrival time, stdout line)`` as each line comes and ``(time, None)`` at
+    the end (also the start-up tests' launcher)."""
+    p = subprocess.Popen([sys.executable, "-m", "gtajax.train", *args], cwd=ROOT, env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     lines: queue.Queue = queue.Queue()
 
@@ -90,6 +90,23 @@ def time_train(args: list[str], caches: Path, timeout: float) -> dict:
         lines.put((time.perf_counter(), None))
 
     threading.Thread(target=pump, daemon=True).start()
+    return p, lines
+
+
+def missing_milestones(lines) -> list[str]:
+    """The milestones not found, in order, in ``lines`` (stdout lines of a training run)."""
+    todo = list(MILESTONES)
+    for line in lines:
+        while todo and todo[0][1](line):
+            todo.pop(0)
+    return [name for name, _ in todo]
+
+
+def time_train(args: list[str], caches: Path, timeout: float) -> dict:
+    """Seconds from launch to each milestone line of one ``python -m gtajax.train`` run, which
+    is then stopped (its first update is all that is timed)."""
+    t0 = time.perf_counter()
+    p, lines = start_train(args, _env(caches))
     got: dict = {}
     todo = list(MILESTONES)
     try:

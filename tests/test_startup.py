@@ -7,11 +7,12 @@ import os
 import queue
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+
+from benchmarks.bench_startup import start_train
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16",
@@ -23,17 +24,7 @@ def _start(args, drop=(), **env):
     for k in drop:
         e.pop(k, None)
     e.update(env)
-    p = subprocess.Popen([sys.executable, "-m", "gtajax.train", *args], cwd=REPO, env=e, text=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    lines: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in p.stdout:
-            lines.put((time.perf_counter(), line.rstrip("\n")))
-        lines.put((time.perf_counter(), None))
-
-    threading.Thread(target=pump, daemon=True).start()
-    return p, lines
+    return start_train(args, e)
 
 
 def _read_until(p, lines, done, timeout=240.0):

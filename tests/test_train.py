@@ -353,13 +353,9 @@ def test_kill_and_resume_is_bit_identical(run_a, tmp_path, jax_cache):
     r = run_cli(TINY + [f"out={out}"], jax_cache, GTAJAX_DEBUG_SIGKILL_AT_UPDATE="10")
     assert r.returncode == -signal.SIGKILL, r.stderr
     # the start-up benchmark times this output's milestones: they are all there, in order
-    from benchmarks.bench_startup import MILESTONES
+    from benchmarks.bench_startup import missing_milestones
 
-    todo = list(MILESTONES)
-    for line in r.stdout.splitlines():
-        while todo and todo[0][1](line):
-            todo.pop(0)
-    assert not todo, (todo[0][0], r.stdout)
+    assert not missing_milestones(r.stdout.splitlines()), (missing_milestones(r.stdout.splitlines()), r.stdout)
     assert json.loads((out / "checkpoint.json").read_text())["update"] == 8
     assert len(metric_rows(out)) == 10
     r = run_cli(TINY + [f"out={out}", "resume=true"], jax_cache)
