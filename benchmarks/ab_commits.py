@@ -9,7 +9,14 @@ timed call each per round, so slow minutes fall on every commit alike::
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD                 # env steps/s, 1024 envs
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD what=render batch=4096
     python -m benchmarks.ab_commits commits=bb81b52,HEAD what=train batch=512 rounds=6
+    python -m benchmarks.ab_commits commits=c31e7e0,HEAD what=identity batch=16 steps=24
     python -m benchmarks.ab_commits quick=true                           # smoke run (tests)
+
+``what=identity`` proves a refactor changed nothing: each commit's worker digests (SHA-256) every
+output of ``steps`` env steps of ``batch`` envs with random actions (every observation, info and
+reward leaf, and the final state) and of two fused PPO updates of a small Semi-25 training (the
+metrics and every parameter), and the table lists what differs from the first commit; the exit
+status is 1 when anything does.
 
 ``what=env``: ``benchmarks.bench_env.rollout_fn`` (random actions, segmentation feedback, Φ map,
 auto-reset; ``steps`` steps per call) on the both_seen kitchens (``kitchens=`` to choose, comma
@@ -40,6 +47,7 @@ REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "ab_commits.json"
 DEFAULTS = {"commits": "HEAD~1,HEAD", "what": "env", "batch": 1024, "steps": 64, "resolution": 32, "rounds": 8,
             "kitchens": "", "quick": False, "out": str(DEFAULT_OUT)}
+WHATS = ("env", "render", "train", "identity")
 QUICK = {"batch": 8, "steps": 4, "resolution": 16, "rounds": 2, "kitchens": "kitchen_06"}
 
 # The worker: builds the timed function from the checkout it runs in, answers "go" with seconds.
@@ -67,6 +75,46 @@ elif a["what"] == "train":
         box[0], m = tr.update(box[0], tr.env_params)
         return m
     per_call = tr.steps_per_update
+elif a["what"] == "identity":  # digests of what the code computes, not how fast
+    import hashlib
+    from benchmarks.bench_env import make_env
+    from gtajax.learn.trainer import TrainConfig, make_train
+    kitchens = tuple(k for k in a["kitchens"].split(",") if k)
+
+    def digest(x):
+        x = np.ascontiguousarray(np.asarray(x))
+        return hashlib.sha256(str((x.dtype, x.shape)).encode() + x.tobytes()).hexdigest()[:16]
+
+    def flat(prefix, tree):
+        leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+        return {prefix + jax.tree_util.keystr(p): leaf for p, leaf in leaves}
+
+    out = {}
+    env = make_env("both_seen", kitchens, a["resolution"])
+    params = env.default_params()
+    keys = jax.random.split(jax.random.PRNGKey(0), a["batch"])
+    obs, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    seen = [flat("env/reset/obs", obs)]
+    key = jax.random.PRNGKey(1)
+    for _ in range(a["steps"]):  # a tool, not the hot path: one jitted step per iteration
+        key, ka, ks = jax.random.split(key, 3)
+        actions = jax.random.randint(ka, (a["batch"],), 0, env.num_actions)
+        obs, states, reward, done, info = step(jax.random.split(ks, a["batch"]), states, actions, params)
+        seen.append({**flat("env/obs", obs), **flat("env/info", info), "env/reward": reward, "env/done": done})
+    for k in sorted(set().union(*seen)):
+        out[k] = digest(np.stack([np.asarray(s[k]) for s in seen if k in s]))
+    out.update({k: digest(v) for k, v in flat("env/final_state", states).items()})
+    kw = dict(num_envs=a["batch"], num_steps=min(a["steps"], 32), num_minibatches=2, curriculum="semi25",
+              resolution=a["resolution"], kitchens=list(kitchens))
+    tr = make_train(TrainConfig(**kw))
+    ts = tr.init(np.asarray(jax.random.PRNGKey(0)))
+    for u in range(2):
+        ts, m = tr.update(ts, tr.env_params)
+        out.update({k: digest(v) for k, v in flat(f"train/update{u}/metrics", m).items()})
+    out.update({k: digest(v) for k, v in flat("train/params", ts.params).items()})
+    print("digests", json.dumps(out), flush=True)
+    sys.exit(0)
 else:
     from benchmarks.bench_render import batched_cached, cached_args, random_inputs
     from gtajax.scene import build_scene
@@ -87,8 +135,8 @@ for r, line in enumerate(sys.stdin):
 
 
 def _check(a: dict) -> dict:
-    if a["what"] not in ("env", "render", "train"):
-        raise UserError(f"what={a['what']!r}; allowed: env, render, train")
+    if a["what"] not in WHATS:
+        raise UserError(f"what={a['what']!r}; allowed: {', '.join(WHATS)}")
     if a["quick"]:
         a.update(QUICK)
     return a
@@ -113,12 +161,12 @@ def _run(a: dict) -> int:
     env = dict(os.environ, GTAJAX_NO_REEXEC="1")
     env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
     payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick")})
-    if a["what"] == "train":  # PPO's update is sharded over the cores, as `python -m gtajax.train` does
+    if a["what"] in ("train", "identity"):  # PPO's update is sharded over the cores, as `python -m gtajax.train` does
         flags = env.get("XLA_FLAGS", "")
         env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
     t_start = time.time()
     with tempfile.TemporaryDirectory(prefix="gtajax-ab-") as tmp:
-        trees, workers = [], []
+        trees, workers, digests = [], [], []
         try:
             for i, c in enumerate(commits):
                 tree = Path(tmp) / f"{i}-{c}"
@@ -129,12 +177,15 @@ def _run(a: dict) -> int:
                                                 stdout=subprocess.PIPE))
                 # compile one at a time: compiling beside a timed worker would skew nothing yet, but
                 # two compiles at once double the wait for the first
-                ready = workers[-1].stdout.readline().split()
+                ready = workers[-1].stdout.readline().split(maxsplit=1)
+                if a["what"] == "identity" and ready and ready[0] == "digests":
+                    digests.append(json.loads(ready[1]))
+                    continue
                 if not ready or ready[0] != "ready":
                     raise SystemExit(f"ab_commits: the worker for {c} failed (see its traceback above)")
                 per_call = int(ready[1])
             times = [[] for _ in commits]  # by position: the same commit may be given twice (a null A/A)
-            for _ in range(a["rounds"]):
+            for _ in range(0 if a["what"] == "identity" else a["rounds"]):
                 for t, w in zip(times, workers):
                     w.stdin.write("go\n")
                     w.stdin.flush()
@@ -146,6 +197,8 @@ def _run(a: dict) -> int:
                 w.wait()
             for tree in trees:
                 subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
+    if a["what"] == "identity":
+        return _report_identity(a, commits, digests, t_start)
     unit = "frames_per_s" if a["what"] == "render" else "steps_per_s"
     base = times[0]
     rows = [{"commit": c, f"{unit}_median": per_call / statistics.median(t), f"{unit}_best": per_call / min(t),
@@ -158,6 +211,27 @@ def _run(a: dict) -> int:
         print(f"| {r['commit']} | {r[f'{unit}_median']:,.0f} | {r[f'{unit}_best']:,.0f} | ×{r['ratio_to_first']:.3f} |")
     print(f"wrote {out}")
     return 0
+
+
+def _report_identity(a: dict, commits: list[str], digests: list[dict], t_start: float) -> int:
+    """Each commit's digests against the first's: the outputs that differ, appear or vanish."""
+    base = digests[0]
+    rows = []
+    for c, d in zip(commits, digests):
+        rows.append({"commit": c, "outputs": len(d), "differ": sorted(k for k in base if k in d and d[k] != base[k]),
+                     "missing": sorted(set(base) - set(d)), "extra": sorted(set(d) - set(base))})
+    result = {"benchmark": "ab_commits", "settings": {k: a[k] for k in DEFAULTS if k != "out"},
+              "wall_seconds": time.time() - t_start, "rows": rows, "digests": dict(zip(commits, digests))}
+    out = write_json(Path(a["out"]).name, result, Path(a["out"]).parent)
+    print(f"| commit | outputs | bit-identical to {commits[0]} | differing, missing, extra |\n| --- | --- | --- | --- |")
+    same = True
+    for r in rows:
+        bad = r["differ"] + [f"-{k}" for k in r["missing"]] + [f"+{k}" for k in r["extra"]]
+        same &= not bad
+        shown = ", ".join(bad[:6]) + (f" … ({len(bad)} in all)" if len(bad) > 6 else "")
+        print(f"| {r['commit']} | {r['outputs']} | {'yes' if not bad else 'NO'} | {shown} |")
+    print(f"wrote {out}")
+    return 0 if same else 1
 
 
 if __name__ == "__main__":

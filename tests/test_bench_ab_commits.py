@@ -42,3 +42,20 @@ def test_ab_commits_bad_input_is_one_line(args, msg, capsys):
         ab_commits.main(args)
     err = capsys.readouterr().err
     assert e.value.code == 2 and msg in err and err.count("\n") == 1
+
+
+def test_identity_report_names_what_differs(tmp_path, capsys):
+    """``what=identity``'s verdict: exit 0 only when every digest of every commit equals the first's;
+    otherwise the differing, missing (-) and extra (+) outputs are named."""
+    from benchmarks import ab_commits
+
+    a = {**ab_commits.DEFAULTS, "what": "identity", "out": str(tmp_path / "id.json")}
+    base = {"env/obs['pixels']": "aa", "train/params['v']['w']": "bb", "env/reward": "cc"}
+    assert ab_commits._report_identity(a, ["c1", "c2"], [base, dict(base)], 0.0) == 0
+    assert "| c2 | 3 | yes |" in capsys.readouterr().out
+    changed = {"env/obs['pixels']": "aa", "train/params['v']['w']": "b2", "env/info['new']": "dd"}
+    assert ab_commits._report_identity(a, ["c1", "c2"], [base, changed], 0.0) == 1
+    line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| c2")][0]
+    assert "NO" in line and "train/params['v']['w']" in line and "-env/reward" in line and "+env/info['new']" in line
+    rows = json.loads((tmp_path / "id.json").read_text())["rows"]
+    assert rows[1]["differ"] == ["train/params['v']['w']"] and rows[1]["missing"] == ["env/reward"]
