@@ -1,10 +1,12 @@
 """Throughput of the actor-critic: forward and forward+backward samples/s.
 
-forward   : one rollout step, ``apply_policy`` on a batch of B environments.
+forward   : one rollout step, ``apply_policy`` on a batch of B environments (the frozen
+            encoder included).
 fwd+bwd   : ``value_and_grad`` of the PPO loss over a minibatch of B samples laid out as
-            ``[T=32, B/32]`` sequences (as the PPO update sees them), plus one Adam step.
+            ``[T=32, B/32]`` sequences (as the PPO update sees them: the frozen features
+            computed once by the rollout), plus one Adam step.
 
-    python benchmarks/bench_policy.py                      # default config, 32 and 64 px
+    python benchmarks/bench_policy.py                      # default config, 16 and 32 px
     python benchmarks/bench_policy.py --variants           # also the sizes compared in the notes
 
 Prints a table and writes benchmarks/results/policy.json: medians and bests over repeats
@@ -25,29 +27,36 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm
-from gtajax.learn.policy import (PolicyConfig, apply_policy, init_policy, initial_hidden,
-                                 num_params)
+from gtajax.learn.policy import PolicyConfig, apply_policy, init_policy, initial_hidden, num_params, percept
 from gtajax.learn.ppo import PPOLossConfig, make_ppo_loss
+from gtajax.world.objects import NUM_CATEGORIES
 
 SEQ_LEN = 32
 
 
-def fake_obs(key, cfg: PolicyConfig, lead: tuple[int, ...]):
+def fake_obs(key, cfg: PolicyConfig, lead: tuple[int, ...], params=None):
+    """Random packed frames and the rest of the policy's input; with ``params`` also the frozen
+    features of those frames (``percept``), as the PPO update reads them from the rollout."""
     s = cfg.image_size
-    k = jax.random.split(key, 6)
+    k = jax.random.split(key, 7)
+    depth_mm = jax.random.randint(k[0], lead + (s, s), 0, 8000).astype(jnp.uint32)
+    px = jax.random.randint(k[1], lead + (s, s), 0, 1 << 16).astype(jnp.uint32) | (depth_mm << 16)
+    px = px | ((jax.random.uniform(k[6], lead + (s, s)) > 0.95).astype(jnp.uint32) << 31)
     obs = {
-        "rgb": jax.random.randint(k[0], lead + (s, s, 3), 0, 256).astype(jnp.uint8),
-        "depth": jax.random.uniform(k[1], lead + (s, s), maxval=6.0),
-        "target_embedding": jax.random.normal(k[2], lead + (cfg.embedding_dim,)),
+        "pixels": px,
+        "target_index": jax.random.randint(k[2], lead, 0, NUM_CATEGORIES),
+        "target_rows": jax.random.normal(k[2], (NUM_CATEGORIES, cfg.embedding_dim)),
         "teacher_present": (jax.random.uniform(k[3], lead) > 0.5).astype(jnp.float32),
         "prev_action": jax.random.randint(k[4], lead, -1, cfg.num_actions),
     }
     if cfg.use_mask:
-        obs["mask"] = (jax.random.uniform(k[5], lead + (s, s)) > 0.9).astype(jnp.float32)
+        obs["mask_gate"] = jax.random.uniform(k[5], lead) > 0.5
     if cfg.use_feedback_scalar:
         obs["feedback_scalar"] = jnp.zeros(lead, jnp.float32)
     if cfg.use_feedback_embedding:
         obs["feedback_embedding"] = jax.random.normal(k[5], lead + (cfg.embedding_dim,))
+    if params is not None:
+        obs["percept"] = jax.jit(percept)(params, px.reshape((-1, s, s))).reshape(lead + (s // 4, s // 4, -1))
     return obs
 
 
@@ -80,7 +89,7 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
     shape = (SEQ_LEN, nb)
     ks = jax.random.split(key, 4)
     mb = {
-        "obs": fake_obs(ks[0], cfg, shape),
+        "obs": fake_obs(ks[0], cfg, shape, params),
         "resets": (jax.random.uniform(ks[1], shape) > 0.98).astype(jnp.float32),
         "hidden0": initial_hidden(cfg, nb),
         "actions": jax.random.randint(ks[2], shape, 0, cfg.num_actions),
@@ -115,7 +124,8 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32],
+                    help="frame sizes with a frozen encoder (shipped: 16, 32; others: python -m gtajax.pretrain)")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--variants", action="store_true", help="also benchmark alternative sizes")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "policy.json"))
@@ -124,10 +134,11 @@ def main():
     variants = {"default": {}}
     if args.variants:
         variants.update({
-            "small: cnn 8/16, gru 128, 2x128": dict(encoder_channels=(8, 16), backbone=(128, 128)),
+            "trainer: 2x128, mask, presence, stop": dict(
+                backbone=(128, 128), use_mask=True, target_presence=True, stop_head=True, stop_gate=True),
             "paper-ish: gru 256, 2x256": dict(gru_size=256),
-            "no encoder dense": dict(encoder_dense=0),
-            "3 conv 4/2/2 (16/32/64)": dict(encoder_patches=(4, 2, 2), encoder_channels=(16, 32, 64)),
+            "encoder dense 256": dict(encoder_dense=256),
+            "merge 64": dict(perception_merge=64),
         })
     rows = []
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} cpus")

@@ -183,7 +183,7 @@ def bench_one(args, resolution, num_envs):
         "num_steps": cfg.num_steps, "num_minibatches": M, "minibatch_samples": steps // M,
         "update_epochs": cfg.update_epochs, "devices": tr.num_devices,
         "kitchens": len(tr.env.scenes), "num_params": num_params(state.params),
-        "policy": {"encoder": list(cfg.encoder), "encoder_dense": cfg.encoder_dense, "gru": cfg.gru_size,
+        "policy": {"perception_merge": cfg.perception_merge, "encoder_dense": cfg.encoder_dense, "gru": cfg.gru_size,
                    "backbone": list(cfg.backbone)},
         "build_s": build_s, "compile_s": compile_s, "update_s": t_update, "steps_per_update": steps,
         "sps": sps, "rollout_s": t_roll, "learn_s": t_learn, "env_s": t_env,

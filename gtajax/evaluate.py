@@ -64,6 +64,8 @@ def load_run(run_dir: str):
         with open(cfg_path) as f:
             saved = yaml.safe_load(f)
         cfg = train_cli.config_from_dict(saved)  # strings literal: a path with ${ in it is a path
+    except UserError as e:  # a run this gtajax cannot read (its removed CNN encoder)
+        raise UserError(f"{cfg_path}: {e}") from None
     except Exception as e:  # noqa: BLE001 - any unreadable config is the user's folder's problem
         raise UserError(f"unreadable run config {cfg_path}: {type(e).__name__}") from None
     arrays, meta = train_cli.load_checkpoint(run_dir)

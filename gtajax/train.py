@@ -181,7 +181,21 @@ def _omegaconf_error(e, where="") -> UserError:
 
 # Keys whose default changed after runs were written without them: a run's config.yaml that
 # lacks one was trained with the old behaviour, and reads back as that, not as today's default.
-LEGACY_DEFAULTS = {"perception": False, "target_presence": False, "stop_aux_coef": 0.0, "stop_gate": False}
+LEGACY_DEFAULTS = {"target_presence": False, "stop_aux_coef": 0.0, "stop_gate": False}
+
+# Keys gtajax no longer has: the from-scratch CNN encoder lost issue 22's trials to the frozen one
+# (experiments/results/trials.md) and was removed. A run's config.yaml still names them (or, older
+# than the frozen encoder, lacks ``perception``: a CNN run).
+REMOVED_KEYS = ("perception", "encoder", "encoder_patches")
+REMOVED_WHY = ("the from-scratch CNN encoder (perception=false, encoder, encoder_patches) was removed after "
+               "issue 22's trials; the frozen pretrained encoder is the only one")
+
+
+def _drop_removed_keys(d: dict) -> dict:
+    if d.get("perception", False) is not True:
+        raise UserError(f"this run was trained with the from-scratch CNN encoder, which this gtajax cannot read: "
+                        f"{REMOVED_WHY} (read it with gtajax at commit c31e7e0 or older)")
+    return {k: v for k, v in d.items() if k not in REMOVED_KEYS}
 
 
 def config_from_dict(d: dict):
@@ -192,6 +206,7 @@ def config_from_dict(d: dict):
 
     from gtajax.learn.trainer import TrainConfig
 
+    d = _drop_removed_keys(d)
     d = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}, **d}
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.create(_escape(d))))
 
@@ -209,6 +224,8 @@ def parse_config(argv):
         if "=" not in a:
             raise UserError(f"bad argument {a!r}: expected key=value (see --help)")
         k, raw = a.split("=", 1)
+        if k in REMOVED_KEYS:
+            raise UserError(f"bad argument {a!r}: {k} is no longer a key ({REMOVED_WHY})")
         parts = k.split(".")
         node = given
         for p in parts[:-1]:
@@ -271,6 +288,7 @@ def resume_config(cfg, given: set[str]):
         saved, source = meta.get("config"), os.path.join(out, CHECKPOINT)
     if not isinstance(saved, dict):
         raise UserError(f"resume=true but {source} is not a gtajax run configuration")
+    saved = _drop_removed_keys(saved)
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(saved) - known)
     if unknown:
@@ -305,6 +323,8 @@ def _identity(d: dict) -> dict:
     that key existed) taking its default."""
     from gtajax.learn.trainer import TrainConfig, VOLATILE_KEYS
 
+    if d.get("perception") is True:  # a frozen-encoder run written before the removed keys went
+        d = {k: v for k, v in d.items() if k not in REMOVED_KEYS}
     full = {**config_dict(TrainConfig()), **d}
     return {k: _norm(v) for k, v in full.items() if k not in VOLATILE_KEYS and k not in PROCESS_KEYS}
 

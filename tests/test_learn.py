@@ -17,9 +17,10 @@ from gtajax.learn import gru as gru_lib
 from gtajax.learn import layers
 from gtajax.learn.adam import (adam_init, adam_update, clip_by_global_norm, global_norm,
                                linear_schedule)
-from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, encode_image,
-                                 init_policy, initial_hidden)
+from gtajax.learn.perception import PerceptionConfig, init_perception
+from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq, init_policy, initial_hidden
 from gtajax.learn.ppo import PPOLossConfig, gae, make_ppo_loss, ppo_loss_from_outputs
+from gtajax.world.objects import NUM_CATEGORIES
 
 RNG = np.random.default_rng(0)
 
@@ -376,20 +377,28 @@ def test_gru_reset_equals_fresh_start(tiny_gru):
 
 
 # ----------------------------------------------------------------------------- policy
-TINY = PolicyConfig(image_size=8, encoder_patches=(2, 2), encoder_channels=(4, 6),
-                    encoder_dense=16, embedding_dim=10, target_proj=5, feedback_proj=3,
-                    gru_size=8, backbone=(12, 12), num_actions=7, use_mask=True,
-                    use_feedback_scalar=True, use_feedback_embedding=True)
+# 8 px frames through a random stand-in for the frozen encoder (2x2 map of 5 features), merged
+# to 1x1: every input the policy reads, at a size that compiles in seconds.
+TINY = PolicyConfig(image_size=8, encoder_dense=16, embedding_dim=10, target_proj=5, feedback_proj=3,
+                    gru_size=8, backbone=(12, 12), num_actions=7, use_mask=True, perception_merge=4,
+                    target_presence=True, use_feedback_scalar=True, use_feedback_embedding=True)
+TINY_PERCEPTION = PerceptionConfig(image_size=8, channels=(3, 4, 5))
+
+
+def _packed(r, lead, s):
+    """Random packed frames (render/packed.py): RGB565 | depth mm << 16 | target bit << 31."""
+    depth_mm = r.integers(0, 8000, size=lead + (s, s), dtype=np.uint32)
+    px = r.integers(0, 1 << 16, size=lead + (s, s), dtype=np.uint32) | (depth_mm << 16)
+    return jnp.asarray(px | ((r.uniform(size=lead + (s, s)) > 0.7).astype(np.uint32) << 31))
 
 
 def _obs(cfg, lead, seed=0):
     r = np.random.default_rng(seed)
-    s = cfg.image_size
     return {
-        "rgb": jnp.asarray(r.integers(0, 256, size=lead + (s, s, 3)), jnp.uint8),
-        "depth": jnp.asarray(r.uniform(-1, 7, size=lead + (s, s)), jnp.float32),
-        "mask": jnp.asarray(r.uniform(size=lead + (s, s)) > 0.7),
-        "target_embedding": jnp.asarray(r.normal(size=lead + (cfg.embedding_dim,)), jnp.float32),
+        "pixels": _packed(r, lead, cfg.image_size),
+        "mask_gate": jnp.asarray(r.uniform(size=lead) > 0.3),
+        "target_index": jnp.asarray(r.integers(0, NUM_CATEGORIES, size=lead), jnp.int32),
+        "target_rows": jnp.asarray(r.normal(size=(NUM_CATEGORIES, cfg.embedding_dim)), jnp.float32),
         "teacher_present": jnp.asarray(r.uniform(size=lead) > 0.5),
         "prev_action": jnp.asarray(r.integers(-1, cfg.num_actions, size=lead), jnp.int32),
         "feedback_scalar": jnp.asarray(r.integers(-1, 2, size=lead), jnp.float32),
@@ -397,12 +406,15 @@ def _obs(cfg, lead, seed=0):
     }
 
 
+def _tiny_params(cfg):
+    pp = init_perception(jax.random.PRNGKey(3), TINY_PERCEPTION)
+    pp = jax.tree.map(lambda x: x + 0.05, pp)  # non-zero biases: every feature and presence alive
+    return jax.jit(init_policy, static_argnums=1)(jax.random.PRNGKey(0), cfg, pp)
+
+
 @pytest.fixture(scope="module")
 def tiny_policy():
-    params = jax.jit(init_policy, static_argnums=1)(jax.random.PRNGKey(0), TINY)
-    # non-zero biases so the folded normalisation is exercised
-    params["encoder"]["conv0"]["b"] = jnp.linspace(-0.3, 0.3, 4)
-    return params
+    return _tiny_params(TINY)
 
 
 @pytest.fixture(scope="module")
@@ -418,95 +430,76 @@ def jit_seq():
 def test_policy_config_defaults_and_errors():
     cfg = PolicyConfig()
     assert cfg.image_size == 32 and cfg.gru_size == 128 and cfg.backbone == (256, 256)
-    assert cfg.image_channels == 4 and PolicyConfig(use_mask=True).image_channels == 5
+    assert cfg.encoder_grid == 4 and cfg.encoder_out == 4 * 4 * 32
+    assert TINY.gru_input_size == 16 + 5 + 1 + 8 + 2 + 1 + 3  # image, target, teacher, prev action, flags, feedback
     hash(cfg)
-    with pytest.raises(ValueError):
-        PolicyConfig(image_size=30)
-    with pytest.raises(ValueError):
-        PolicyConfig(encoder_patches=(4,), encoder_channels=(16, 32))
+    for bad in (30, 12, 0):
+        with pytest.raises(ValueError, match=f"image_size {bad}"):
+            PolicyConfig(image_size=bad)
 
 
-def test_encoder_equals_one_conv_over_concatenated_channels(tiny_policy):
-    cfg = TINY
-    obs = _obs(cfg, (3,))
-    enc = tiny_policy["encoder"]
-    ours = encode_image(enc, cfg, obs["rgb"], obs["depth"], obs["mask"])
-    # reference: normalise each channel explicitly, concatenate, lax.conv with HWIO kernels
-    img = jnp.concatenate([
-        obs["rgb"].astype(jnp.float32) / 255.0 - 0.5,
-        ((jnp.clip(obs["depth"], 0, 5) / 5 - 0.5) / 0.25)[..., None],
-        obs["mask"].astype(jnp.float32)[..., None]], axis=-1)
-    k0, c0 = cfg.encoder_patches[0], cfg.encoder_channels[0]
-    p0 = enc["conv0"]
-    kern = jnp.concatenate([p0["w_rgb"].reshape(k0, k0, 3, c0), p0["w_depth"].reshape(k0, k0, 1, c0),
-                            p0["w_mask"].reshape(k0, k0, 1, c0)], axis=2)
-    conv = lambda x, w, k: jax.lax.conv_general_dilated(  # noqa: E731
-        x, w, (k, k), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"),
-        precision=jax.lax.Precision.HIGHEST)
-    h = jax.nn.relu(conv(img, kern, k0) + p0["b"])
-    k1, c1 = cfg.encoder_patches[1], cfg.encoder_channels[1]
-    h = jax.nn.relu(conv(h, enc["conv1"]["w"].reshape(k1, k1, c0, c1), k1) + enc["conv1"]["b"])
-    h = jax.nn.relu(h.reshape(3, -1) @ enc["dense"]["w"] + enc["dense"]["b"])
-    np.testing.assert_allclose(ours, h, atol=1e-4, rtol=1e-4)
+def test_gru_inputs_against_numpy(tiny_policy):
+    """The policy's input, written out in NumPy from the frozen encoder's features: target gate,
+    any-pixel mask patches, the presence map at the target's category, the 2x2 merge, the dense
+    layer, then the target projection, teacher flag, previous action and whole-view flags."""
+    from gtajax.learn.perception import features
+    from gtajax.learn.policy import gru_inputs
+
+    cfg, n = TINY, 4
+    obs = _obs(cfg, (n,), seed=11)
+    obs["prev_action"] = jnp.asarray([-1, 0, 6, 3], jnp.int32)
+    p = jax.tree.map(np.asarray, tiny_policy)
+    ours = np.asarray(jax.jit(gru_inputs, static_argnums=1)(tiny_policy, cfg, obs))
+    f = np.asarray(features(tiny_policy["perception"], obs["pixels"]))  # [n, 2, 2, 5]
+    relu = lambda x: np.maximum(x, 0)  # noqa: E731
+    target = relu(np.asarray(obs["target_rows"])[np.asarray(obs["target_index"])] @ p["target"]["w"] + p["target"]["b"])
+    gate = 1 / (1 + np.exp(-(target @ p["encoder"]["gate"]["w"] + p["encoder"]["gate"]["b"])))
+    bit = (np.asarray(obs["pixels"]) >> 31) == 1
+    mask = np.zeros((n, 2, 2))
+    pres = np.zeros((n, 2, 2))
+    ow, ob = p["perception"]["objects"]["w"], p["perception"]["objects"]["b"]
+    for i in range(n):
+        for y in range(2):
+            for x in range(2):
+                mask[i, y, x] = bool(obs["mask_gate"][i]) and bit[i, 4 * y:4 * y + 4, 4 * x:4 * x + 4].any()
+                t = int(obs["target_index"][i])
+                pres[i, y, x] = 1 / (1 + np.exp(-(f[i, y, x] @ ow[:, t] + ob[t])))
+    h = np.concatenate([f * gate[:, None, None, :], mask[..., None], pres[..., None]], axis=-1)  # [n, 2, 2, 7]
+    patch = h.reshape(n, 4 * 7)  # one 2x2 patch, rows (dy, dx, c)
+    merged = relu(patch @ p["encoder"]["merge"]["w"] + p["encoder"]["merge"]["b"])
+    image = relu(merged @ p["encoder"]["dense"]["w"] + p["encoder"]["dense"]["b"])
+    prev = np.eye(8)[[7, 0, 6, 3]]
+    ref = np.concatenate([image, target, np.asarray(obs["teacher_present"], np.float32)[:, None], prev,
+                          mask.max(axis=(1, 2))[:, None], pres.max(axis=(1, 2))[:, None],
+                          np.asarray(obs["feedback_scalar"])[:, None],
+                          relu(np.asarray(obs["feedback_embedding"]) @ p["feedback"]["w"] + p["feedback"]["b"])], axis=1)
+    np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-5)
+    assert 0 < mask.sum() < mask.size  # the mask and its gate both mattered
 
 
-@pytest.mark.parametrize("cfg", [TINY, PolicyConfig(image_size=16, encoder_patches=(2, 2, 2),
-                                                     encoder_channels=(3, 5, 4), encoder_dense=0)],
-                         ids=["mask+dense", "3 layers"])
-def test_kmajor_encoder_equals_patch_order_encoder(cfg):
-    """The update's channel-major encoder (pixels [k*k, N, h, w]) gives the features and the
-    gradients of the rollout's row-major one (the same frames, [N, H, W])."""
-    from gtajax.learn.policy import encode_pixels, encode_pixels_kmajor, patch_pixels_kmajor
-
-    r = np.random.default_rng(5)
-    n, s, k0 = 6, cfg.image_size, cfg.encoder_patches[0]
-    depth_mm = r.integers(0, 8000, size=(n, s, s), dtype=np.uint32)
-    px = r.integers(0, 1 << 16, size=(n, s, s), dtype=np.uint32) | (depth_mm << 16)
-    px = jnp.asarray(px | (r.integers(0, 2, size=(n, s, s), dtype=np.uint32) << 31))
-    gate = jnp.asarray(r.integers(0, 2, size=n).astype(bool))
-
-    @jax.jit  # one program: eager op-by-op dispatch would take seconds
-    def both(key, px, gate):
-        enc = jax.tree.map(lambda x: x + 0.01, init_policy(key, cfg)["encoder"])  # non-zero biases
-        xk = patch_pixels_kmajor(px, k0)
-        ref = encode_pixels(enc, cfg, px, gate)
-        w = jnp.sin(jnp.arange(ref.size, dtype=jnp.float32)).reshape(ref.shape)
-        g_ref = jax.grad(lambda e: jnp.sum(encode_pixels(e, cfg, px, gate) * w))(enc)
-        g_ours = jax.grad(lambda e: jnp.sum(encode_pixels_kmajor(e, cfg, xk, gate) * w))(enc)
-        return xk, ref, encode_pixels_kmajor(enc, cfg, xk, gate), g_ref, g_ours
-
-    xk, ref, ours, g_ref, g_ours = both(jax.random.PRNGKey(1), px, gate)
-    assert xk.shape == (k0 * k0, n, s // k0, s // k0)
-    # patch rows are dy*k + dx of the frame
-    np.testing.assert_array_equal(np.asarray(xk[1 * k0 + 0, 2, 3, 1]), np.asarray(px[2, 3 * k0 + 1, 1 * k0 + 0]))
-    np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-5)
-    for a, b in zip(jax.tree.leaves(g_ours), jax.tree.leaves(g_ref)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
-    assert any(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(g_ref))
-
-
-def test_target_table_equals_per_row_embedding(tiny_policy, jit_seq):
+def test_target_table_equals_per_row_embedding():
     """obs target_index + target_rows (C names projected once, then gathered) is the same input
     as each step's own target_embedding row: same outputs, same gradients."""
     t_len, b, c = 4, 3, 5
-    obs = _obs(TINY, (t_len, b), seed=7)
+    cfg = dataclasses.replace(TINY, target_presence=False)  # the presence map reads target_index itself
+    params = _tiny_params(cfg)
+    obs = {k: v for k, v in _obs(cfg, (t_len, b), seed=7).items() if k not in ("target_index", "target_rows")}
     r = np.random.default_rng(8)
-    rows = jnp.asarray(r.normal(size=(c, TINY.embedding_dim)), jnp.float32)
+    rows = jnp.asarray(r.normal(size=(c, cfg.embedding_dim)), jnp.float32)
     idx = jnp.asarray(r.integers(0, c, size=(t_len, b)), jnp.int32)
     per_row = dict(obs, target_embedding=rows[idx])
-    table = {k: v for k, v in obs.items() if k != "target_embedding"}
-    table.update(target_index=idx, target_rows=rows)
-    h0, resets = jnp.zeros((b, TINY.gru_size)), jnp.zeros((t_len, b))
+    table = dict(obs, target_index=idx, target_rows=rows)
+    h0, resets = jnp.zeros((b, cfg.gru_size)), jnp.zeros((t_len, b))
 
     @jax.jit
     def out_and_grad(params, o):
         def f(p):
-            lg, v, _ = apply_policy_seq(p, TINY, o, h0, resets)
+            lg, v, _ = apply_policy_seq(p, cfg, o, h0, resets)
             return jnp.sum(jnp.sin(lg)) + jnp.sum(v)
-        return apply_policy_seq(params, TINY, o, h0, resets)[:2], jax.grad(f)(params)["target"]
+        return apply_policy_seq(params, cfg, o, h0, resets)[:2], jax.grad(f)(params)["target"]
 
-    (lg_a, v_a), g_a = out_and_grad(tiny_policy, per_row)
-    (lg_b, v_b), g_b = out_and_grad(tiny_policy, table)
+    (lg_a, v_a), g_a = out_and_grad(params, per_row)
+    (lg_b, v_b), g_b = out_and_grad(params, table)
     np.testing.assert_allclose(np.asarray(lg_b), np.asarray(lg_a), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(v_b), np.asarray(v_a), rtol=1e-5, atol=1e-6)
     for x, y in zip(jax.tree.leaves(g_b), jax.tree.leaves(g_a)):
@@ -514,7 +507,7 @@ def test_target_table_equals_per_row_embedding(tiny_policy, jit_seq):
     assert float(jnp.abs(g_a["w"]).max()) > 0
     # and the target really matters: another index changes the logits
     other = dict(table, target_index=(idx + 1) % c)
-    assert not np.allclose(np.asarray(out_and_grad(tiny_policy, other)[0][0]), np.asarray(lg_b))
+    assert not np.allclose(np.asarray(out_and_grad(params, other)[0][0]), np.asarray(lg_b))
 
 
 def test_policy_step_shapes_and_jit(tiny_policy, jit_step):
@@ -554,7 +547,7 @@ def test_policy_seq_equals_stepwise(tiny_policy, jit_step, jit_seq):
     assert logits.shape == (t_len, b, 7) and values.shape == (t_len, b)
     h = h0
     for t in range(t_len):
-        o = jax.tree_util.tree_map(lambda x: x[t], obs)
+        o = {k: (v if k == "target_rows" else v[t]) for k, v in obs.items()}  # the table is not per step
         lt, vt, h = jit_step(tiny_policy, TINY, o, h, jnp.asarray(resets[t]))
         np.testing.assert_allclose(logits[t], lt, atol=1e-5)
         np.testing.assert_allclose(values[t], vt, atol=1e-5)
@@ -583,9 +576,10 @@ def test_ppo_loss_through_policy_gradients_finite(tiny_policy):
     assert set(aux) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac"}
     grads = jax.tree_util.tree_map(np.asarray, grads)
     assert all(np.all(np.isfinite(g)) for g in jax.tree_util.tree_leaves(grads))
-    # every parameter of the net receives gradient (nothing disconnected)
+    # every trainable parameter receives gradient (nothing disconnected); the frozen encoder none
     for path, g in jax.tree_util.tree_flatten_with_path(grads)[0]:
-        assert np.abs(g).sum() > 0, jax.tree_util.keystr(path)
+        frozen = jax.tree_util.keystr(path).startswith("['perception']")
+        assert (np.abs(g).sum() == 0) if frozen else (np.abs(g).sum() > 0), jax.tree_util.keystr(path)
 
     # one clipped Adam step keeps everything finite
     @jax.jit
@@ -601,7 +595,8 @@ def test_default_policy_builds():
     cfg = dataclasses.replace(PolicyConfig(), num_actions=7, use_feedback_scalar=True)
     params = jax.eval_shape(lambda k: init_policy(k, cfg), jax.random.PRNGKey(0))
     assert params["gru"]["wi"].shape == (cfg.gru_input_size, 3 * cfg.gru_size)
-    assert params["encoder"]["dense"]["w"].shape == (4 * 4 * 32, 256)
+    assert params["encoder"]["merge"]["w"].shape == (2 * 2 * 32, 32) and "dense" not in params["encoder"]
+    assert params["perception"]["conv3"]["w"].shape == (9 * 32, 32)  # the shipped 32 px encoder
 
 
 def test_gated_stop_is_the_two_stage_choice():

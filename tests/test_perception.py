@@ -143,7 +143,7 @@ def test_ppo_keeps_the_encoder_frozen(tiny_encoder):
     from gtajax.learn.policy import percept
 
     cfg = T.TrainConfig(curriculum="feedback", num_envs=8, num_steps=8, num_minibatches=2, resolution=16,
-                        kitchens=["kitchen_06"], total_steps=64, perception=True, perception_path=tiny_encoder,
+                        kitchens=["kitchen_06"], total_steps=64, perception_path=tiny_encoder,
                         stop_aux_coef=0.5, stop_gate=False)  # PPO's own Stop: the untrained agent stops
     tr = T.make_train(cfg, devices=jax.devices()[:1])
     state = tr.init(jax.random.PRNGKey(0))
@@ -174,7 +174,7 @@ def test_ppo_keeps_the_encoder_frozen(tiny_encoder):
 def test_missing_encoder_is_a_config_error(tmp_path):
     from gtajax.learn import trainer as T
 
-    cfg = T.TrainConfig(resolution=16, perception=True, perception_path=str(tmp_path / "none.npz"))
+    cfg = T.TrainConfig(resolution=16, perception_path=str(tmp_path / "none.npz"))
     with pytest.raises(T.ConfigError, match="none.npz"):
         T.policy_config(cfg, T.env_config(cfg))
     assert os.path.isfile(P.default_path(32))

@@ -135,6 +135,8 @@ def test_help_lists_every_key(capsys):
     (["categories=[Banana]"], ["Banana"]),
     (["num_envs=8", "num_minibatches=3"], ["num_minibatches"]),
     (["resolution=20"], ["20"]),
+    (["perception=false"], ["perception", "removed", "frozen"]),
+    (["encoder=[8,16]"], ["encoder", "removed"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main
@@ -189,31 +191,20 @@ def tiny_trainer(jax_cache):
     return T.make_train(cfg)
 
 
-@pytest.fixture(scope="session")
-def tiny_cnn_trainer(jax_cache):
-    """The trainable-CNN encoder (``perception=false``) and PPO's own Stop, the other path."""
-    from gtajax.learn import trainer as T
-    from gtajax.train import parse_config
-
-    return T.make_train(parse_config(TINY + ["out=/nonexistent", "perception=false", "stop_gate=false",
-                                             "stop_aux_coef=0"]))
-
-
-@pytest.mark.parametrize("which", ["tiny_trainer", "tiny_cnn_trainer"])
-def test_rollout_gru_reset_and_derived_feedback(which, request):
+def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
     """Through the trainer's own rollout: resets are exactly the episode starts, the GRU state
-    is zeroed exactly there, the stored compact obs reproduce the env's mask, and the update's
-    sequence forward pass (BPTT from hidden0) reproduces the rollout's log-probs and values —
-    for the frozen encoder (the default) and the trainable CNN with all its pixel layouts."""
+    is zeroed exactly there, the stored compact obs reproduce the env's mask and the frozen
+    features of the frames, and the update's sequence forward pass (BPTT from hidden0)
+    reproduces the rollout's log-probs and values."""
     import jax
     import jax.numpy as jnp
 
     from gtajax.env.core import ASK
     from gtajax.learn import trainer as T
     from gtajax.learn.distributions import log_prob
-    from gtajax.learn.policy import apply_policy, apply_policy_seq, patch_pixels, patch_pixels_kmajor
+    from gtajax.learn.policy import apply_policy, apply_policy_seq, percept
 
-    tr = request.getfixturevalue(which)
+    tr = tiny_trainer
     pcfg = tr.policy_cfg
     emb = tr.env_params.embeddings
     state = tr.init(jax.random.PRNGKey(0))
@@ -251,37 +242,17 @@ def test_rollout_gru_reset_and_derived_feedback(which, request):
         asked = (np.asarray(obs["prev_action"]) == ASK) & np.asarray(obs["teacher_present"])
         bit = (np.asarray(obs["pixels"]) >> 31).astype(bool)
         np.testing.assert_array_equal(np.asarray(pobs["mask_gate"]), asked)
-        if pcfg.perception:  # no pixel layouts: the rollout stored the frozen features
-            assert pcfg.stop_gate and "percept" in pobs
-            continue
-        ref = T.policy_obs(obs, emb, pcfg, packed_pixels=False)
-        np.testing.assert_array_equal(np.asarray(ref["mask"]) > 0, bit & asked[..., None, None])
-        np.testing.assert_array_equal(np.asarray(pobs["mask_gate"]), asked)
-        # the packed fast path of the policy equals the decoded reference path
-        lg_ref, v_ref, _ = apply_policy_seq(params, pcfg, ref, traj["hidden0"], traj["reset"])
-        np.testing.assert_allclose(np.asarray(lg_ref), np.asarray(logits_seq), rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(np.asarray(v_ref), np.asarray(values_seq), rtol=1e-5, atol=1e-5)
-        # ... and so does the update's input: pixels laid out in patch order ahead of time
-        obs_patched = dict(obs, pixels=patch_pixels(obs["pixels"], pcfg.encoder_patches[0]))
-        patched = T.policy_obs(obs_patched, emb, pcfg)
-        lg_p, v_p, _ = apply_policy_seq(params, pcfg, patched, traj["hidden0"], traj["reset"])
-        np.testing.assert_allclose(np.asarray(lg_p), np.asarray(logits_seq), rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(np.asarray(v_p), np.asarray(values_seq), rtol=1e-6, atol=1e-6)
-        # ... and the layout the update really uses: patch position leading, channel-major encoder
-        obs_k = {k: v for k, v in obs.items() if k != "pixels"}
-        obs_k["pixels_kmajor"] = patch_pixels_kmajor(obs["pixels"], pcfg.encoder_patches[0])
-        lg_k, v_k, _ = apply_policy_seq(params, pcfg, T.policy_obs(obs_k, emb, pcfg), traj["hidden0"], traj["reset"])
-        np.testing.assert_allclose(np.asarray(lg_k), np.asarray(logits_seq), rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(np.asarray(v_k), np.asarray(values_seq), rtol=1e-5, atol=1e-5)
-        # binary feedback (any target pixel in view) reads every layout alike
+        # the stored features are the frozen encoder's of the stored frames
+        px = np.asarray(obs["pixels"])
+        again = percept(params, jnp.asarray(px.reshape((-1,) + px.shape[2:])))
+        np.testing.assert_allclose(np.asarray(obs["percept"]).reshape(again.shape), np.asarray(again),
+                                   rtol=1e-6, atol=1e-6)
+        # binary feedback (any target pixel in view where the Ask was answered)
         bcfg = dataclasses.replace(pcfg, use_feedback_scalar=True)
         fb = T.policy_obs(obs, emb, bcfg)["feedback_scalar"]
-        fb_p = T.policy_obs(obs_patched, emb, bcfg)["feedback_scalar"]
-        fb_k = T.policy_obs(obs_k, emb, bcfg)["feedback_scalar"]
         assert fb.shape == reset.shape
-        np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_p))
-        np.testing.assert_array_equal(np.asarray(fb), np.asarray(fb_k))
         np.testing.assert_array_equal(np.asarray(fb), np.where(asked, bit.any(axis=(-2, -1)), -1.0))
+        assert pcfg.stop_gate
     assert seen_reset > 0 and seen_cont > 0
 
 
@@ -304,9 +275,9 @@ def test_derived_mask_matches_env_obs(tiny_trainer):
         # mostly Ask and turning, so masks appear
         a = jnp.where(jax.random.uniform(ka, (B,)) < 0.5, ASK, jax.random.randint(ka, (B,), 0, 7))
         obs, st, _, _, _ = env.step_batch(jax.random.split(ks, B), st, a, p)
-        derived = T.policy_obs(T.compact_obs(obs, "segmentation"), p.embeddings, tr.policy_cfg,
-                               packed_pixels=False)["mask"]
-        np.testing.assert_array_equal(np.asarray(derived), np.asarray(obs["mask"]))
+        po = T.policy_obs(T.compact_obs(obs, "segmentation"), p.embeddings, tr.policy_cfg)
+        derived = ((np.asarray(po["pixels"]) >> 31) == 1) & np.asarray(po["mask_gate"])[:, None, None]
+        np.testing.assert_array_equal(derived, np.asarray(obs["mask"]) > 0)
         asked_nonzero += int(np.asarray(obs["mask"]).sum() > 0)
     assert asked_nonzero > 0
 
@@ -793,16 +764,24 @@ def test_a_config_that_never_trained_is_replaced(run_a, tmp_path, capsys, monkey
 
 
 def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
-    """A run's config.yaml without the keys whose default changed (issue 22: the frozen encoder,
-    the Stop head and gate) was trained without them: it reads back so, not as today's default."""
+    """A run's config.yaml without the keys whose default changed (issue 22: the Stop head and
+    gate, the presence map) was trained without them: it reads back so, not as today's default.
+    One that names the removed CNN encoder's keys reads without them if it saw through the frozen
+    encoder, and is refused in one line if it trained the CNN (perception false, or absent: older
+    than the frozen encoder)."""
+    from gtajax.cli import UserError
     from gtajax.learn.trainer import TrainConfig
     from gtajax.train import LEGACY_DEFAULTS, config_from_dict
 
     new = TrainConfig()
-    assert new.perception and new.target_presence and new.stop_gate and new.stop_aux_coef > 0
-    old = config_from_dict({"curriculum": "baseline", "resolution": 16})
+    assert new.target_presence and new.stop_gate and new.stop_aux_coef > 0 and not hasattr(new, "perception")
+    old = config_from_dict({"curriculum": "baseline", "resolution": 16, "perception": True,
+                            "encoder": [8, 16], "encoder_patches": [4, 2]})
     for k, v in LEGACY_DEFAULTS.items():
         assert getattr(old, k) == v, k
     assert old.curriculum == "baseline" and old.resolution == 16
     # a config that names them keeps its own values
     assert config_from_dict({"perception": True, "stop_gate": True, "stop_aux_coef": 0.5}).stop_gate
+    for cnn in ({"perception": False}, {"curriculum": "baseline"}):
+        with pytest.raises(UserError, match="from-scratch CNN encoder.*c31e7e0"):
+            config_from_dict(cnn)

@@ -17,6 +17,9 @@ key                     dtype [T, B…]   meaning
 ``teacher_present``     bool            the episode has a teacher
 ``prev_action``         int32           the previous action (``num_actions`` = episode start)
 ``feedback_index``      int32           language mode only: the feedback sentence row
+``percept``             float32 [g,g,C] the frozen encoder's features of the frame, computed
+                                        by the rollout's policy step; the update's epochs reuse
+                                        them (the encoder is frozen, so they are exact)
 ======================  ==============  =======================================================
 
 The segmentation feedback mask is *derived*, not stored: the env returns
@@ -53,7 +56,7 @@ from gtajax.learn import distributions as dist
 from gtajax.learn import perception as perception_lib
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm, linear_schedule
 from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, init_policy,
-                                 initial_hidden, patch_pixels_kmajor, percept)
+                                 initial_hidden, percept)
 from gtajax.learn.ppo import PPOLossConfig, gae, ppo_loss_from_outputs
 from gtajax.render import packed
 from gtajax.world.objects import NUM_CATEGORIES
@@ -106,7 +109,7 @@ class TrainConfig:
     ent_coef: float = _f(0.01, "entropy-bonus coefficient")
     max_grad_norm: float = _f(0.5, "global gradient-norm clip")
     norm_adv: bool = _f(True, "normalise advantages per minibatch")
-    resolution: int = _f(32, "image side in pixels (16 works; divisible by the encoder stride)")
+    resolution: int = _f(32, "image side in pixels (16 and 32 have a shipped frozen encoder; a multiple of 8)")
     split: str = _f("both_seen", "training split: both_seen | unseen_scenes | unseen_objects | both_unseen")
     scenes: str = _f("builtin", "kitchen set: builtin | thor:<folder>")
     kitchens: list[str] = _f([], "override the split's kitchen list (names or paths)")
@@ -116,21 +119,16 @@ class TrainConfig:
     step_penalty: float = _f(0.01, "penalty every step (paper: 0.01)")
     reward_shaping: float = _f(0.0, "weight of the reward for reducing the geodesic distance to the goal "
                                     "(AllenAct ObjectNav's shaping_weight; 0 = the paper's reward)")
-    encoder: list[int] = _f([8, 16], "channels of each patch-conv layer")
-    encoder_patches: list[int] = _f([4, 2], "patch (= stride) of each conv layer")
-    encoder_dense: int = _f(0, "dense layer after the conv stack (0 = none: flatten)")
+    encoder_dense: int = _f(0, "dense layer after the merged frozen features (0 = none: flatten)")
     target_proj: int = _f(32, "target-embedding projection size")
     feedback_proj: int = _f(32, "language-feedback-embedding projection size")
     gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
     backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
     stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
-    perception: bool = _f(True, "see through the frozen pretrained encoder (learn/perception.py, the paper's "
-                                 "frozen ResNet analogue) instead of the trainable encoder/encoder_patches CNN")
     perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
     perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
-    target_presence: bool = _f(True, "with perception: also read the frozen encoder's object-presence head at the "
-                                     "target's category (an 8x8 map into the merge, its maximum into the GRU); "
-                                     "no effect with perception=false")
+    target_presence: bool = _f(True, "also read the frozen encoder's object-presence head at the "
+                                     "target's category (an 8x8 map into the merge, its maximum into the GRU)")
     stop_aux_coef: float = _f(0.5, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
     stop_gate: bool = _f(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
@@ -194,11 +192,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if len(cfg.encoder) != len(cfg.encoder_patches) or not cfg.encoder:
-        raise ConfigError(f"encoder {list(cfg.encoder)} and encoder_patches {list(cfg.encoder_patches)} "
-                          "must be non-empty lists of equal length")
-    if any(int(x) <= 0 for x in [*cfg.encoder, *cfg.encoder_patches, *cfg.backbone]):
-        raise ConfigError("encoder, encoder_patches and backbone entries must be positive")
+    if any(int(x) <= 0 for x in cfg.backbone):
+        raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
 
 
 def env_config(cfg: TrainConfig) -> EnvConfig:
@@ -214,17 +209,14 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
 
 
 def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
-    if cfg.perception:  # a missing or foreign encoder file is the user's mistake: say so now
-        try:
-            perception_lib.load(cfg.perception_path or None, cfg.resolution)
-        except ValueError as e:
-            raise ConfigError(str(e)) from None
+    try:  # a missing or foreign encoder file is the user's mistake: say so now
+        perception_lib.load(cfg.perception_path or None, cfg.resolution)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     try:
         return PolicyConfig(
             image_size=cfg.resolution,
             use_mask=ecfg.feedback in fb.MASK_MODES,
-            encoder_patches=tuple(int(x) for x in cfg.encoder_patches),
-            encoder_channels=tuple(int(x) for x in cfg.encoder),
             encoder_dense=cfg.encoder_dense,
             target_proj=cfg.target_proj,
             feedback_proj=cfg.feedback_proj,
@@ -234,10 +226,9 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             backbone=tuple(int(x) for x in cfg.backbone),
             stop_bias=float(cfg.stop_bias),
             num_actions=ecfg.num_actions,
-            perception=bool(cfg.perception),
             perception_path=str(cfg.perception_path),
             perception_merge=int(cfg.perception_merge),
-            target_presence=bool(cfg.target_presence and cfg.perception),
+            target_presence=bool(cfg.target_presence),
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
             stop_sharpness=float(cfg.stop_sharpness),
@@ -270,38 +261,23 @@ def compact_obs(obs: dict, feedback: str) -> dict:
     return out
 
 
-def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig, packed_pixels: bool = True) -> dict:
-    """Compact obs (any leading shape) -> the policy's input dict.
-
-    ``packed_pixels``: hand the packed frames to the policy (``pixels`` + ``mask_gate``,
-    decoded inside its first layer by ``policy.encode_pixels``, the fast path); ``False``
-    decodes ``rgb``/``depth``/``mask`` here (the reference path; same numbers up to rounding).
-    """
-    kmajor = "pixels_kmajor" in cobs  # the update's layout [k*k, ..., h, w] (policy.patch_pixels_kmajor)
-    px = cobs["pixels_kmajor"] if kmajor else cobs["pixels"]
+def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig) -> dict:
+    """Compact obs (any leading shape) -> the policy's input dict: the packed frames (and the
+    feedback mask's gate: the previous action was Ask and the teacher is present), the target as
+    an index into the C names' embeddings, the derived binary or language feedback."""
+    px = cobs["pixels"]
     # the target name as an index into the C names' embeddings: the policy projects C rows,
     # not one 384-float row per step (policy.gru_inputs)
     obs = {"target_index": cobs["target"],
            "target_rows": embeddings[language.target_sentence_index(jnp.arange(NUM_CATEGORIES))],
            "teacher_present": cobs["teacher_present"].astype(F32),
-           "prev_action": cobs["prev_action"]}
+           "prev_action": cobs["prev_action"], "pixels": px}
     asked_ok = (cobs["prev_action"] == ASK) & cobs["teacher_present"]
-    if kmajor and not packed_pixels:
-        raise ValueError("policy_obs: packed_pixels=False needs obs['pixels'], not 'pixels_kmajor'")
-    if packed_pixels:
-        obs["pixels_kmajor" if kmajor else "pixels"] = px
-        if pcfg.use_mask:
-            obs["mask_gate"] = asked_ok
-    else:
-        obs["rgb"], obs["depth"] = packed.unpack_rgb(px), packed.unpack_depth(px)
-        if pcfg.use_mask:
-            obs["mask"] = (packed.unpack_mask(px) & asked_ok[..., None, None]).astype(F32)
+    if pcfg.use_mask:
+        obs["mask_gate"] = asked_ok
     if pcfg.use_feedback_scalar:
-        bit = packed.unpack_mask(px)
-        if kmajor:  # [k*k, ..., h, w]
-            pix_axes = (0, bit.ndim - 2, bit.ndim - 1)
-        else:  # [..., H, W] or patch order [..., h, w, k*k]
-            pix_axes = tuple(range(asked_ok.ndim, bit.ndim))
+        bit = packed.unpack_mask(px)  # [..., H, W]
+        pix_axes = tuple(range(asked_ok.ndim, bit.ndim))
         obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
     if pcfg.use_feedback_embedding:
         obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
@@ -458,8 +434,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
             env_state, cobs, hidden, reset, acc = carry
             k_act, k_env = jax.random.split(k)
             pobs = policy_obs(cobs, eparams.embeddings, pcfg)
-            if pcfg.perception:  # kept for the update: its epochs then never rerun the frozen encoder
-                pobs["percept"] = percept(params, pobs["pixels"])
+            # kept for the update: its epochs then never rerun the frozen encoder
+            pobs["percept"] = percept(params, pobs["pixels"])
             logits, value, hidden_new = apply_policy(params, pcfg, pobs, hidden, reset)
             gumbel = local_rows(jax.random.gumbel(k_act, (B, A), F32))
             action = jnp.argmax(logits + gumbel, axis=-1).astype(jnp.int32)
@@ -474,8 +450,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
                      lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
                      teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
             acc = jax.tree.map(jnp.add, acc, s)
-            stored = dict(cobs, percept=pobs["percept"]) if pcfg.perception else cobs
-            tr = {"obs": stored, "reset": reset, "action": action, "logp": logp, "value": value,
+            tr = {"obs": dict(cobs, percept=pobs["percept"]), "reset": reset, "action": action, "logp": logp, "value": value,
                   "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
             if pcfg.stop_head:
                 tr["stop_ok"] = info["stop_would_succeed"]
@@ -509,13 +484,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     def learn_local(state: TrainState, traj, eparams, key):
         adv, ret = gae(traj["reward"], traj["value"], traj["done"], traj["last_value"],
                        cfg.gamma, cfg.gae_lambda)
-        # the first conv's patches laid out once here, not in each of the epochs' minibatches,
-        # position-in-patch leading: the encoder then runs channel-major (see
-        # policy.encode_pixels_kmajor: its weight gradients need no transposed copy of X)
-        obs = dict(traj["obs"])
-        if not pcfg.perception:
-            obs["pixels_kmajor"] = patch_pixels_kmajor(obs.pop("pixels"), pcfg.encoder_patches[0])
-        data = {"obs": obs, "reset": traj["reset"], "actions": traj["action"],
+        data = {"obs": traj["obs"], "reset": traj["reset"], "actions": traj["action"],
                 "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
                 "returns": ret}
         if pcfg.stop_head:
@@ -539,17 +508,12 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
 
         def epoch(carry, k):
             # Shuffle whole env sequences once per epoch into [M, T, mbs, ...] and scan over
-            # the minibatches: a per-minibatch jnp.take gets fused into every consumer of the
-            # pixels (the decode re-runs the gather's index math per channel); one bulk gather
-            # per epoch is a plain copy (docs/choices.md, "Measured reasons").
+            # the minibatches: a per-minibatch jnp.take gets fused into every consumer; one bulk
+            # gather per epoch is a plain copy (docs/choices.md, "Measured reasons").
             if M == 1:
                 return minibatch(carry, dict(data, hidden0=h0))
             sel = jax.random.permutation(k, Bl).reshape(M, mbs)
-            rest = dict(data, obs={kk: v for kk, v in data["obs"].items() if kk != "pixels_kmajor"})
-            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), rest)
-            if "pixels_kmajor" in data["obs"]:  # [k*k, T, B, h, w]: envs on axis 2
-                pix = data["obs"]["pixels_kmajor"]
-                mbs_data["obs"]["pixels_kmajor"] = jnp.moveaxis(jnp.take(pix, sel, axis=2), 2, 0)
+            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), data)
             mbs_data["hidden0"] = jnp.take(h0, sel, axis=0)
             return jax.lax.scan(minibatch, carry, mbs_data)
 
