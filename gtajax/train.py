@@ -184,15 +184,17 @@ def _omegaconf_error(e, where="") -> UserError:
 LEGACY_DEFAULTS = {"target_presence": False, "stop_aux_coef": 0.0, "stop_gate": False}
 
 # Keys gtajax no longer has: the from-scratch CNN encoder lost issue 22's trials to the frozen one
-# (experiments/results/trials.md) and was removed. A run's config.yaml still names them (or, older
-# than the frozen encoder, lacks ``perception``: a CNN run).
+# (experiments/results/trials.md) and was removed. A run's config.yaml written before that names
+# them: ``perception: true`` saw through the frozen encoder; ``perception: false``, or the CNN's
+# ``encoder`` keys without ``perception`` (older than the frozen encoder), trained the CNN.
 REMOVED_KEYS = ("perception", "encoder", "encoder_patches")
 REMOVED_WHY = ("the from-scratch CNN encoder (perception=false, encoder, encoder_patches) was removed after "
                "issue 22's trials; the frozen pretrained encoder is the only one")
 
 
 def _drop_removed_keys(d: dict) -> dict:
-    if d.get("perception", False) is not True:
+    cnn = d["perception"] is not True if "perception" in d else ("encoder" in d or "encoder_patches" in d)
+    if cnn:
         raise UserError(f"this run was trained with the from-scratch CNN encoder, which this gtajax cannot read: "
                         f"{REMOVED_WHY} (read it with gtajax at commit c31e7e0 or older)")
     return {k: v for k, v in d.items() if k not in REMOVED_KEYS}

@@ -767,8 +767,8 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     """A run's config.yaml without the keys whose default changed (issue 22: the Stop head and
     gate, the presence map) was trained without them: it reads back so, not as today's default.
     One that names the removed CNN encoder's keys reads without them if it saw through the frozen
-    encoder, and is refused in one line if it trained the CNN (perception false, or absent: older
-    than the frozen encoder)."""
+    encoder, and is refused in one line if it trained the CNN (perception false, or the CNN's keys
+    without perception: older than the frozen encoder)."""
     from gtajax.cli import UserError
     from gtajax.learn.trainer import TrainConfig
     from gtajax.train import LEGACY_DEFAULTS, config_from_dict
@@ -782,6 +782,7 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert old.curriculum == "baseline" and old.resolution == 16
     # a config that names them keeps its own values
     assert config_from_dict({"perception": True, "stop_gate": True, "stop_aux_coef": 0.5}).stop_gate
-    for cnn in ({"perception": False}, {"curriculum": "baseline"}):
+    assert config_from_dict({"curriculum": "baseline"}).curriculum == "baseline"  # written by today's gtajax
+    for cnn in ({"perception": False}, {"curriculum": "baseline", "encoder": [8, 16], "encoder_patches": [4, 2]}):
         with pytest.raises(UserError, match="from-scratch CNN encoder.*c31e7e0"):
             config_from_dict(cnn)
