@@ -161,6 +161,119 @@ def _zeros_stats() -> EpisodeStats:
     return EpisodeStats(z, i, i, i, i, i, z, z)
 
 
+class Asks(NamedTuple):
+    """What kind of Ask this step's action was (paper §IV-A, docs/design.md §4)."""
+
+    asked: jax.Array  # the action is Ask
+    asked_ok: jax.Array  # ... and the teacher is present: the feedback answers it
+    consecutive: jax.Array = None  # ... right after an Ask
+    vapid: jax.Array = None  # ... while λ was already under vapid_fraction · λ₀
+    insignificant: jax.Array = None  # ... and it lowered λ by less than γ
+
+
+class UncertaintyStep(NamedTuple):
+    """The uncertainty map's update by one action (docs/design.md §4)."""
+
+    phi: jax.Array  # Φ after the action
+    before: jax.Array  # λ before
+    after: jax.Array  # λ after
+    dlambda: jax.Array  # before − after (≥ 0: Φ never rises)
+    kind: jax.Array  # unc.NAV / unc.ASK / unc.NONE
+    nav: jax.Array  # a navigation action (MoveAhead … LookDown; not Stop, paper §III-D)
+    target_slot: jax.Array  # the target's slot
+    target_in_view: jax.Array  # in(view, p̂) of the target's slot from the landed-on view
+
+
+def _success(a, state: EnvState, b: Bank):
+    """Stop while the target is visible within 1.0 m (camera to target centre): (success, near)."""
+    centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
+    near = unc.distance(centre, b.cams[state.cell]) <= SUCCESS_DISTANCE
+    return (a == STOP) & state.target_visible & near, near
+
+
+def _ask_kinds(a, state: EnvState) -> Asks:
+    asked = a == ASK
+    return Asks(asked=asked, asked_ok=asked & state.teacher)
+
+
+def _uncertainty_step(cfg: EnvConfig, a, asked_ok, state: EnvState, cell, pose, b: Bank) -> UncertaintyStep:
+    """Φ from the view the action lands on. T is that view's in(view, p̂) — the same slot
+    visibility as v_p — so the map needs no render."""
+    vis = b.visible[pose]
+    slot_pos = b.slots[state.kitchen]
+    mask = b.slot_mask[state.kitchen]
+    psi = unc.decay(unc.distance(slot_pos, b.cams[cell]), cfg.alpha, cfg.beta)
+    nav = (a >= MOVE_AHEAD) & (a < STOP)
+    kind = jnp.where(nav, unc.NAV, jnp.where(asked_ok, unc.ASK, unc.NONE))
+    before = unc.uncertainty(state.phi, mask)
+    target_slot = state.placement.slot[state.target]
+    phi = unc.update(state.phi, kind, vis, psi, target_slot, vis[target_slot], mask)
+    after = unc.uncertainty(phi, mask)
+    return UncertaintyStep(phi, before, after, before - after, kind, nav, target_slot, vis[target_slot])
+
+
+def _tally(cfg: EnvConfig, a, state: EnvState, cell, lam: UncertaintyStep, asks: Asks):
+    """The episode's accumulators after this step, and the Ask's kinds (paper §IV-A)."""
+    st = state.stats
+    asked = asks.asked
+    asks = asks._replace(consecutive=asked & (state.prev_action == ASK),
+                         vapid=asked & (lam.before < cfg.vapid_fraction * state.lambda0),
+                         insignificant=asked & (lam.dlambda < cfg.gamma))
+    stats = EpisodeStats(
+        distance=st.distance + (cell != state.cell) * CELL,
+        asks=st.asks + asked,
+        consecutive=st.consecutive + asks.consecutive,
+        vapid=st.vapid + asks.vapid,
+        insignificant=st.insignificant + asks.insignificant,
+        nav_actions=st.nav_actions + lam.nav,
+        nav_dlambda=st.nav_dlambda + jnp.where(lam.nav, lam.dlambda, 0.0),
+        ask_dlambda=st.ask_dlambda + jnp.where(asked, lam.dlambda, 0.0),
+    )
+    return stats, asks
+
+
+def _reward(cfg: EnvConfig, success, state: EnvState, cell, target_slot, b: Bank):
+    """The paper's +success_reward on success, −step_penalty every step; optionally AllenAct's
+    reward for reducing the geodesic distance (``reward_shaping``, off by default)."""
+    reward = jnp.where(success, cfg.success_reward, 0.0) - cfg.step_penalty
+    if cfg.reward_shaping:
+        d_before = b.goal_distance[state.cell, target_slot, state.target]
+        d_after = b.goal_distance[cell, target_slot, state.target]
+        reward = reward + cfg.reward_shaping * (d_before - d_after)
+    return reward
+
+
+def _step_info(state: EnvState, success, near, invalid, cell, yaw, pitch, t, terminated, truncated,
+               stats: EpisodeStats, lam: UncertaintyStep, asks: Asks, b: Bank) -> dict:
+    """The step's ``info``, with ``info["episode"]``: the metrics of the episode this step
+    continued or ended (SPL, paper §IV-A: success · ℓ / max(p, ℓ))."""
+    shortest = b.shortest[state.kitchen, state.placement.slot[state.target], state.target]
+    spl = jnp.where(success, jnp.where(jnp.maximum(stats.distance, shortest) > 0,
+                                       shortest / jnp.maximum(jnp.maximum(stats.distance, shortest), 1e-9), 1.0), 0.0)
+    episode = {
+        "success": success, "spl": spl, "length": t, "shortest_path": shortest, "distance": stats.distance,
+        "asks": stats.asks, "consecutive_asks": stats.consecutive, "vapid_asks": stats.vapid,
+        "insignificant_asks": stats.insignificant, "nav_actions": stats.nav_actions,
+        "nav_dlambda": stats.nav_dlambda, "ask_dlambda": stats.ask_dlambda,
+        "lambda0": state.lambda0, "lambda_final": lam.after, "teacher": state.teacher,
+        "kitchen": state.kitchen, "target": state.target,
+    }
+    return {
+        "success": success, "terminated": terminated, "truncated": truncated, "invalid_action": invalid,
+        "moved": cell != state.cell, "distance": stats.distance, "cell": cell, "yaw": yaw, "pitch": pitch,
+        "target_near": near,
+        # what Stop would have given in the state this action was taken in (the policy's
+        # auxiliary Stop-success target, learn/policy.py)
+        "stop_would_succeed": state.target_visible & near,
+        "target_slot_in_view": lam.target_in_view,
+        "lambda_before": lam.before, "lambda_after": lam.after, "dlambda": lam.dlambda,
+        "action_kind": lam.kind, "asked": asks.asked, "ask_consecutive": asks.consecutive,
+        "ask_vapid": asks.vapid, "ask_insignificant": asks.insignificant,
+        "uncertainty": lam.after, "uncertainty_initial": state.lambda0,
+        "episode": episode,
+    }
+
+
 class ObjectNavEnv:
     """Object-goal navigation with an Ask action; see the module docstring."""
 
@@ -298,137 +411,60 @@ class ObjectNavEnv:
         return self._observe(k_obs, state, params, px, jnp.bool_(False)), state
 
     def step(self, key, state: EnvState, action, params: EnvParams, autoreset: bool = True):
-        cfg = self.config
-        b = params.bank
+        """One step, as named stages: the action's dynamics, its success and reward, the
+        uncertainty map's update and the episode's tallies, then (``autoreset``: where the
+        episode ended, a fresh one, gymnax's ``step_env`` + ``reset_env``) the new view rendered
+        once and observed. Returns ``(obs, state, reward, done, info)``; see the module
+        docstring for what belongs to which episode."""
+        cfg, b = self.config, params.bank
         u_reset, k_obs = _draw(key)
         action = jnp.asarray(action, jnp.int32)
         invalid = (action < 0) | (action >= self.num_actions)
         a = jnp.where(invalid, -1, action)
-
-        # --- dynamics (docs/design.md §1)
-        new_cell, yaw, pitch, pose = _dynamics(a, state.cell, state.yaw, state.pitch, b.moves)
-        moved = new_cell != state.cell
-
-        # --- success: Stop while the target is visible within 1.0 m (camera to target centre)
-        centre = object_centres(b.slots[state.kitchen], state.placement)[state.target]
-        near = unc.distance(centre, b.cams[state.cell]) <= SUCCESS_DISTANCE
-        stop = a == STOP
-        success = stop & state.target_visible & near
-        asked = a == ASK
-        asked_ok = asked & state.teacher
-
-        # --- uncertainty map (docs/design.md §4) from the view the action lands on.  T is that view's
-        # in(view, p̂) — the same slot visibility as v_p — so the map needs no render.
-        vis = b.visible[pose]
-        slot_pos = b.slots[state.kitchen]
-        mask = b.slot_mask[state.kitchen]
-        psi = unc.decay(unc.distance(slot_pos, b.cams[new_cell]), cfg.alpha, cfg.beta)
-        nav = (a >= MOVE_AHEAD) & (a < STOP)
-        kind = jnp.where(nav, unc.NAV, jnp.where(asked_ok, unc.ASK, unc.NONE))
-        lam_before = unc.uncertainty(state.phi, mask)
-        target_slot = state.placement.slot[state.target]
-        phi = unc.update(state.phi, kind, vis, psi, target_slot, vis[target_slot], mask)
-        lam_after = unc.uncertainty(phi, mask)
-        dlam = lam_before - lam_after
-
-        st = state.stats
-        consecutive = asked & (state.prev_action == ASK)
-        vapid = asked & (lam_before < cfg.vapid_fraction * state.lambda0)
-        insignificant = asked & (dlam < cfg.gamma)
-        is_nav_action = nav  # MoveAhead … LookDown; Stop is not a navigation action (paper §III-D)
-        stats = EpisodeStats(
-            distance=st.distance + moved * CELL,
-            asks=st.asks + asked,
-            consecutive=st.consecutive + consecutive,
-            vapid=st.vapid + vapid,
-            insignificant=st.insignificant + insignificant,
-            nav_actions=st.nav_actions + is_nav_action,
-            nav_dlambda=st.nav_dlambda + jnp.where(is_nav_action, dlam, 0.0),
-            ask_dlambda=st.ask_dlambda + jnp.where(asked, dlam, 0.0),
-        )
+        cell, yaw, pitch, pose = _dynamics(a, state.cell, state.yaw, state.pitch, b.moves)
+        success, near = _success(a, state, b)
+        asks = _ask_kinds(a, state)
+        lam = _uncertainty_step(cfg, a, asks.asked_ok, state, cell, pose, b)
+        stats, asks = _tally(cfg, a, state, cell, lam, asks)
         t = state.t + 1
-        terminated = stop
+        terminated = a == STOP
         truncated = (t >= cfg.max_steps) & ~terminated
         done = terminated | truncated
-        reward = jnp.where(success, cfg.success_reward, 0.0) - cfg.step_penalty
-        if cfg.reward_shaping:
-            d_before = b.goal_distance[state.cell, target_slot, state.target]
-            d_after = b.goal_distance[new_cell, target_slot, state.target]
-            reward = reward + cfg.reward_shaping * (d_before - d_after)
-
-        shortest = b.shortest[state.kitchen, state.placement.slot[state.target], state.target]
-        spl = jnp.where(success, jnp.where(jnp.maximum(stats.distance, shortest) > 0,
-                                           shortest / jnp.maximum(jnp.maximum(stats.distance, shortest), 1e-9), 1.0), 0.0)
-        episode = {
-            "success": success,
-            "spl": spl,
-            "length": t,
-            "shortest_path": shortest,
-            "distance": stats.distance,
-            "asks": stats.asks,
-            "consecutive_asks": stats.consecutive,
-            "vapid_asks": stats.vapid,
-            "insignificant_asks": stats.insignificant,
-            "nav_actions": stats.nav_actions,
-            "nav_dlambda": stats.nav_dlambda,
-            "ask_dlambda": stats.ask_dlambda,
-            "lambda0": state.lambda0,
-            "lambda_final": lam_after,
-            "teacher": state.teacher,
-            "kitchen": state.kitchen,
-            "target": state.target,
-        }
-        info = {
-            "success": success,
-            "terminated": terminated,
-            "truncated": truncated,
-            "invalid_action": invalid,
-            "moved": moved,
-            "distance": stats.distance,
-            "cell": new_cell,
-            "yaw": yaw,
-            "pitch": pitch,
-            "target_near": near,
-            # what Stop would have given in the state this action was taken in (the policy's
-            # auxiliary Stop-success target, learn/policy.py)
-            "stop_would_succeed": state.target_visible & near,
-            "target_slot_in_view": vis[target_slot],
-            "lambda_before": lam_before,
-            "lambda_after": lam_after,
-            "dlambda": dlam,
-            "action_kind": kind,
-            "asked": asked,
-            "ask_consecutive": consecutive,
-            "ask_vapid": vapid,
-            "ask_insignificant": insignificant,
-            "uncertainty": lam_after,
-            "uncertainty_initial": state.lambda0,
-            "episode": episode,
-        }
+        reward = _reward(cfg, success, state, cell, lam.target_slot, b)
+        info = _step_info(state, success, near, invalid, cell, yaw, pitch, t, terminated, truncated,
+                          stats, lam, asks, b)
         cont = EnvState(
-            kitchen=state.kitchen, cell=new_cell, yaw=yaw, pitch=pitch, placement=state.placement,
+            kitchen=state.kitchen, cell=cell, yaw=yaw, pitch=pitch, placement=state.placement,
             target=state.target, teacher=state.teacher, t=t, prev_action=jnp.where(invalid, state.prev_action, a),
-            phi=phi, lambda0=state.lambda0, target_visible=state.target_visible, stats=stats,
+            phi=lam.phi, lambda0=state.lambda0, target_visible=state.target_visible, stats=stats,
         )
         if autoreset:
-            # --- optimistic auto-reset: draw a fresh episode, keep it where done, render once
+            # optimistic auto-reset: draw a fresh episode, keep it where done, render once
             fresh = self._fresh(u_reset, params)
             new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
-            shown = asked_ok & ~done
+            shown = asks.asked_ok & ~done
         else:
-            # --- no reset (gymnasium / brax adapters): the terminal state and its own view
-            new_state, shown = cont, asked_ok
-        px, classes = self._frame(new_state, params, with_classes=cfg.info_classes)
+            # no reset (gymnasium / brax adapters): the terminal state and its own view
+            new_state, shown = cont, asks.asked_ok
+        obs, new_state, seen = self._view(k_obs, new_state, params, shown)
+        info.update(seen)
+        return obs, new_state, reward, done, info
+
+    def _view(self, key, state: EnvState, params: EnvParams, shown):
+        """Render the state's view once and observe it: ``(obs, state with target_visible, info)``.
+        The frame and these info keys belong to ``state`` (the fresh episode's start where one
+        ended)."""
+        cfg = self.config
+        px, classes = self._frame(state, params, with_classes=cfg.info_classes)
         target_visible = jnp.any(packed.unpack_mask(px))
-        new_state = new_state._replace(target_visible=target_visible)
-        obs = self._observe(k_obs, new_state, params, px, shown)
-        # the frame (and these two) belong to the new state: the fresh episode's start where done
-        info["target_visible"] = target_visible
+        state = state._replace(target_visible=target_visible)
+        obs = self._observe(key, state, params, px, shown)
+        info = {"target_visible": target_visible}
         if cfg.feedback == "noisy":  # the observation's target bit is the noisy mask; the clean one
             info["target_mask"] = packed.unpack_mask(px)
         if classes is not None:
             info["classes"] = classes
-        return obs, new_state, reward, done, info
+        return obs, state, info
 
     # ---------------------------------------------------------------- batched
     @functools.cached_property

@@ -1,33 +1,11 @@
-"""Pure-JAX PPO with a GRU policy over the ObjectNav-with-Ask env (docs/design.md §6), PureJaxRL style.
+"""Training configuration and the sharded PPO trainer (docs/design.md §6), PureJaxRL style.
 
-``make_train(cfg)`` builds a :class:`Trainer` whose ``update(state, env_params)`` is ONE compiled
-function: a rollout of ``num_steps`` over ``num_envs`` envs (the env auto-resets inside ``jit``),
-GAE, ``update_epochs`` epochs over ``num_minibatches`` minibatches of whole env sequences (BPTT
-from the rollout's initial GRU state, resets at episode starts), clipped policy and value losses,
-advantage normalisation, entropy bonus, global-norm clipping and Adam with a linear lr decay.
-The host loop (:mod:`gtajax.train`) only logs, checkpoints and draws the progress bar.
-
-What the rollout stores per step (the cheapest exact representation of the policy's input):
-
-======================  ==============  =======================================================
-key                     dtype [T, B…]   meaning
-======================  ==============  =======================================================
-``pixels``              uint32 [H, W]   packed RGB565 | depth mm | target bit (render/packed.py)
-``target``              int32           target category (its embedding is looked up)
-``teacher_present``     bool            the episode has a teacher
-``prev_action``         int32           the previous action (``num_actions`` = episode start)
-``feedback_index``      int32           language mode only: the feedback sentence row
-``percept``             float32 [g,g,C] the frozen encoder's features of the frame, computed
-                                        by the rollout's policy step; the update's epochs reuse
-                                        them (the encoder is frozen, so they are exact)
-======================  ==============  =======================================================
-
-The segmentation feedback mask is *derived*, not stored: the env returns
-``mask = target_bit & asked_ok`` where ``asked_ok`` = the previous action was Ask, the teacher
-is present and the episode did not just reset — and at a reset ``prev_action`` is "none", so
-``mask == target_bit & (prev_action == Ask) & teacher_present`` exactly (checked by the tests).
-Binary feedback is likewise ``where(prev_action == Ask & teacher, any(target_bit), -1)``.
-(The ``noisy`` mode is evaluation-only and not a training curriculum.)
+``TrainConfig`` names, defaults and documents every hyperparameter. ``make_train(cfg)`` builds a
+:class:`Trainer` whose ``update(state, env_params)`` is ONE compiled function: the PPO update of
+:mod:`gtajax.learn.ppo` (a rollout of ``num_steps`` over ``num_envs`` envs that auto-reset inside
+``jit``; GAE; ``update_epochs`` epochs over ``num_minibatches`` minibatches of whole env
+sequences), wrapped in ``jax.shard_map`` over the devices. The host loop (:mod:`gtajax.train`)
+only logs, checkpoints and draws the progress bar.
 
 Devices: the env batch is split over a 1-D mesh of ``jax.devices()`` with ``jax.shard_map``;
 gradients, advantage statistics and metrics are ``pmean``/``psum``-ed. Per-env PRNG keys and
@@ -40,8 +18,9 @@ rounding).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -50,19 +29,15 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from gtajax import metrics as metrics_lib
 from gtajax.env import feedback as fb
-from gtajax.env import language
-from gtajax.env.core import ASK, EnvConfig, ObjectNavEnv
-from gtajax.learn import distributions as dist
+from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.learn import perception as perception_lib
-from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm, linear_schedule
-from gtajax.learn.policy import (PolicyConfig, apply_policy, apply_policy_seq, init_policy,
-                                 initial_hidden, percept)
-from gtajax.learn.ppo import PPOLossConfig, gae, ppo_loss_from_outputs
-from gtajax.render import packed
-from gtajax.world.objects import NUM_CATEGORIES
+from gtajax.learn import ppo
+from gtajax.learn.adam import adam_init, linear_schedule
+from gtajax.learn.policy import PolicyConfig, init_policy, initial_hidden
+from gtajax.learn.policy_input import compact_obs, policy_obs  # noqa: F401 - kept importable as trainer.*
+from gtajax.learn.ppo import AXIS, PPOLossConfig, TrainState
 
 F32 = jnp.float32
-AXIS = "batch"
 
 # curriculum -> (feedback mode, η)   (paper §IV; docs/design.md §3)
 CURRICULA: dict[str, tuple[str, float]] = {
@@ -237,55 +212,6 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
         raise ConfigError(str(e).splitlines()[0]) from None
 
 
-# ----------------------------------------------------------------------------- state
-class TrainState(NamedTuple):
-    params: Any
-    opt: Any
-    key: jax.Array  # uint32 [2], replicated
-    env_state: Any  # EnvState, leaves [B, ...]
-    obs: dict  # compact obs, leaves [B, ...]
-    hidden: jax.Array  # [B, H] GRU state after the last step
-    reset: jax.Array  # float32 [B]: 1 where the next step starts an episode
-
-
-OBS_KEYS = ("pixels", "target", "teacher_present", "prev_action")
-
-
-def compact_obs(obs: dict, feedback: str) -> dict:
-    """The env's obs -> what the rollout stores (see the module docstring)."""
-    out = {"pixels": obs["pixels"], "target": obs["target"].astype(jnp.int32),
-           "teacher_present": obs["teacher_present"] > 0.5,
-           "prev_action": obs["prev_action"].astype(jnp.int32)}
-    if feedback == "language":
-        out["feedback_index"] = obs["feedback_index"].astype(jnp.int32)
-    return out
-
-
-def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig) -> dict:
-    """Compact obs (any leading shape) -> the policy's input dict: the packed frames (and the
-    feedback mask's gate: the previous action was Ask and the teacher is present), the target as
-    an index into the C names' embeddings, the derived binary or language feedback."""
-    px = cobs["pixels"]
-    # the target name as an index into the C names' embeddings: the policy projects C rows,
-    # not one 384-float row per step (policy.gru_inputs)
-    obs = {"target_index": cobs["target"],
-           "target_rows": embeddings[language.target_sentence_index(jnp.arange(NUM_CATEGORIES))],
-           "teacher_present": cobs["teacher_present"].astype(F32),
-           "prev_action": cobs["prev_action"], "pixels": px}
-    asked_ok = (cobs["prev_action"] == ASK) & cobs["teacher_present"]
-    if pcfg.use_mask:
-        obs["mask_gate"] = asked_ok
-    if pcfg.use_feedback_scalar:
-        bit = packed.unpack_mask(px)  # [..., H, W]
-        pix_axes = tuple(range(asked_ok.ndim, bit.ndim))
-        obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
-    if pcfg.use_feedback_embedding:
-        obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
-    if "percept" in cobs:  # the frozen encoder's features, computed once in the rollout
-        obs["percept"] = cobs["percept"]
-    return obs
-
-
 def _flat(tree):
     """``{ "a/b/c": leaf }`` for a pytree (dict keys, attribute names, sequence indices)."""
     out = {}
@@ -374,7 +300,8 @@ def host_array(x) -> np.ndarray:
 
 
 def make_train(cfg: TrainConfig, devices=None) -> Trainer:
-    """Build the env, the policy config, the mesh and the jitted functions (no compilation yet)."""
+    """Build the env, the policy, the mesh and the jitted functions (no compilation yet): the PPO
+    update of learn/ppo.py, each device stepping its own share of the envs (``jax.shard_map``)."""
     devices = list(jax.devices() if devices is None else devices)
     check_config(cfg, len(devices))
     ecfg = env_config(cfg)
@@ -384,179 +311,45 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         env_params = env.default_params()
     except (ValueError, KeyError, FileNotFoundError, OSError) as e:
         raise ConfigError(str(e).splitlines()[0] if str(e) else repr(e)) from None
-
-    mesh = Mesh(np.array(devices), (AXIS,))
-    n_dev = len(devices)
-    B, T, M, A = cfg.num_envs, cfg.num_steps, cfg.num_minibatches, ecfg.num_actions
-    Bl = B // n_dev
-    mbs = Bl // M
-    steps_per_update = B * T
-    num_updates = cfg.total_steps // steps_per_update
+    B, T, M = cfg.num_envs, cfg.num_steps, cfg.num_minibatches
+    num_updates = cfg.total_steps // (B * T)
     opt_steps = num_updates * cfg.update_epochs * M
-    schedule = linear_schedule(cfg.lr, opt_steps) if cfg.anneal_lr else (lambda k: jnp.asarray(cfg.lr, F32))
-    loss_cfg = PPOLossConfig(clip_eps=cfg.clip_eps, value_clip_eps=cfg.clip_eps if cfg.clip_vloss else None,
-                             vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, normalize_advantages=False)
-    feedback = ecfg.feedback
+    setup = ppo.PPOSetup(
+        env=env, policy=pcfg,
+        loss=PPOLossConfig(clip_eps=cfg.clip_eps, value_clip_eps=cfg.clip_eps if cfg.clip_vloss else None,
+                           vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, normalize_advantages=False),
+        schedule=linear_schedule(cfg.lr, opt_steps) if cfg.anneal_lr else (lambda k: jnp.asarray(cfg.lr, F32)),
+        num_envs=B, local_envs=B // len(devices), num_steps=T, num_minibatches=M,
+        update_epochs=cfg.update_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, norm_adv=cfg.norm_adv,
+        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef)
 
-    rep = NamedSharding(mesh, P())
-    bat = NamedSharding(mesh, P(AXIS))
-    state_sharding = TrainState(params=rep, opt=rep, key=rep, env_state=bat, obs=bat, hidden=bat, reset=bat)
-    state_spec = TrainState(params=P(), opt=P(), key=P(), env_state=P(AXIS), obs=P(AXIS),
-                            hidden=P(AXIS), reset=P(AXIS))
-    traj_spec = P(None, AXIS)
-
-    # ------------------------------------------------------------------ init (global view)
-    def init_fn(key, env_params):
+    def init_fn(key, env_params):  # the global view: every env, then sharded by out_shardings
         k_params, k_env, k_run = jax.random.split(key, 3)
         params = init_policy(k_params, pcfg)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, B), env_params)
         return TrainState(params=params, opt=adam_init(params), key=k_run, env_state=env_state,
-                          obs=compact_obs(obs, feedback), hidden=initial_hidden(pcfg, B),
+                          obs=compact_obs(obs, ecfg.feedback), hidden=initial_hidden(pcfg, B),
                           reset=jnp.ones((B,), F32))
 
-    init_jit = jax.jit(init_fn, out_shardings=state_sharding)
-
-    # ------------------------------------------------------------------ per-device pieces
-    def local_rows(x):
-        d = jax.lax.axis_index(AXIS)
-        return jax.lax.dynamic_slice_in_dim(x, d * Bl, Bl, axis=0)
-
-    def zero_sums():
-        z = {k: jnp.zeros((), F32) for k in metrics_lib.SUM_KEYS}
-        z.update(lambda0=jnp.zeros((), F32), lambda_final=jnp.zeros((), F32),
-                 lambda_final_frac=jnp.zeros((), F32), teacher_episodes=jnp.zeros((), F32))
-        return z
-
-    def rollout_local(state: TrainState, eparams, key):
-        params = state.params
-
-        def step(carry, k):
-            env_state, cobs, hidden, reset, acc = carry
-            k_act, k_env = jax.random.split(k)
-            pobs = policy_obs(cobs, eparams.embeddings, pcfg)
-            # kept for the update: its epochs then never rerun the frozen encoder
-            pobs["percept"] = percept(params, pobs["pixels"])
-            logits, value, hidden_new = apply_policy(params, pcfg, pobs, hidden, reset)
-            gumbel = local_rows(jax.random.gumbel(k_act, (B, A), F32))
-            action = jnp.argmax(logits + gumbel, axis=-1).astype(jnp.int32)
-            logp = dist.log_prob(logits, action)
-            keys = local_rows(jax.random.split(k_env, B))
-            obs2, env_state2, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                keys, env_state, action, eparams)
-            ep = info["episode"]
-            s = metrics_lib.sums(ep, done)
-            dm = done.astype(F32)
-            s.update(lambda0=jnp.sum(ep["lambda0"] * dm), lambda_final=jnp.sum(ep["lambda_final"] * dm),
-                     lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
-                     teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
-            acc = jax.tree.map(jnp.add, acc, s)
-            tr = {"obs": dict(cobs, percept=pobs["percept"]), "reset": reset, "action": action, "logp": logp, "value": value,
-                  "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
-            if pcfg.stop_head:
-                tr["stop_ok"] = info["stop_would_succeed"]
-            return (env_state2, compact_obs(obs2, feedback), hidden_new, dm, acc), tr
-
-        carry0 = (state.env_state, state.obs, state.hidden, state.reset, zero_sums())
-        (env_state, cobs, hidden, reset, acc), traj = jax.lax.scan(step, carry0, jax.random.split(key, T))
-        _, last_value, _ = apply_policy(params, pcfg, policy_obs(cobs, eparams.embeddings, pcfg), hidden, reset)
-        traj["last_value"] = last_value
-        traj["hidden0"] = state.hidden
-        acc = jax.lax.psum(acc, AXIS)
-        acc["lambda_step_sum"] = jax.lax.psum(jnp.sum(traj["uncertainty"]), AXIS)
-        acc["reward_sum"] = jax.lax.psum(jnp.sum(traj["reward"]), AXIS)
-        new_state = state._replace(env_state=env_state, obs=cobs, hidden=hidden, reset=reset)
-        return new_state, traj, acc
-
-    def loss_fn(params, mb, eparams):
-        obs = policy_obs(mb["obs"], eparams.embeddings, pcfg)
-        if not pcfg.stop_head:
-            logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
-            return ppo_loss_from_outputs(logits, values, mb, loss_cfg)
-        logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"],
-                                                         with_stop=True)
-        loss, aux = ppo_loss_from_outputs(logits, values, mb, loss_cfg)
-        y = mb["stop_ok"].astype(F32)
-        bce = -jnp.mean(y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
-        return loss + cfg.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
-
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-
-    def learn_local(state: TrainState, traj, eparams, key):
-        adv, ret = gae(traj["reward"], traj["value"], traj["done"], traj["last_value"],
-                       cfg.gamma, cfg.gae_lambda)
-        data = {"obs": traj["obs"], "reset": traj["reset"], "actions": traj["action"],
-                "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv,
-                "returns": ret}
-        if pcfg.stop_head:
-            data["stop_ok"] = traj["stop_ok"]
-        h0 = traj["hidden0"]
-
-        def minibatch(carry, mb):
-            params, opt = carry
-            a = mb["advantages"]
-            if cfg.norm_adv:  # statistics of the global minibatch
-                mu = jax.lax.pmean(jnp.mean(a), AXIS)
-                var = jax.lax.pmean(jnp.mean(jnp.square(a - mu)), AXIS)
-                mb = dict(mb, advantages=(a - mu) / (jnp.sqrt(var) + 1e-8))
-            (loss, aux), grads = grad_fn(params, mb, eparams)
-            grads = jax.lax.pmean(grads, AXIS)
-            grads, gnorm = clip_by_global_norm(grads, cfg.max_grad_norm)
-            lr = schedule(opt["count"])
-            params, opt = adam_update(grads, opt, params, lr, eps=cfg.adam_eps)
-            aux = dict(aux, loss=loss, grad_norm=gnorm, lr=lr)
-            return (params, opt), aux
-
-        def epoch(carry, k):
-            # Shuffle whole env sequences once per epoch into [M, T, mbs, ...] and scan over
-            # the minibatches: a per-minibatch jnp.take gets fused into every consumer; one bulk
-            # gather per epoch is a plain copy (docs/choices.md, "Measured reasons").
-            if M == 1:
-                return minibatch(carry, dict(data, hidden0=h0))
-            sel = jax.random.permutation(k, Bl).reshape(M, mbs)
-            mbs_data = jax.tree.map(lambda x: jnp.moveaxis(jnp.take(x, sel, axis=1), 1, 0), data)
-            mbs_data["hidden0"] = jnp.take(h0, sel, axis=0)
-            return jax.lax.scan(minibatch, carry, mbs_data)
-
-        (params, opt), aux = jax.lax.scan(epoch, (state.params, state.opt),
-                                          jax.random.split(key, cfg.update_epochs))
-        aux = jax.tree.map(lambda x: jax.lax.pmean(jnp.mean(x), AXIS), aux)
-        aux["value_mean"] = jax.lax.pmean(jnp.mean(traj["value"]), AXIS)
-        return state._replace(params=params, opt=opt), aux
-
-    def split_key(state):
-        k_next, k_roll, k_learn = jax.random.split(state.key, 3)
-        return state._replace(key=k_next), k_roll, k_learn
-
-    def update_local(state, eparams):
-        state, k_roll, k_learn = split_key(state)
-        state, traj, acc = rollout_local(state, eparams, k_roll)
-        state, aux = learn_local(state, traj, eparams, k_learn)
-        return state, dict(aux, **acc)
-
-    def rollout_only(state, eparams):
-        state, k_roll, k_learn = split_key(state)
-        state, traj, acc = rollout_local(state, eparams, k_roll)
-        traj["learn_key"] = k_learn
-        return state, traj, acc
-
-    def learn_only(state, traj, eparams):
-        traj = dict(traj)
-        k_learn = traj.pop("learn_key")
-        return learn_local(state, traj, eparams, k_learn)
-
-    traj_specs = {"obs": traj_spec, "reset": traj_spec, "action": traj_spec, "logp": traj_spec,
-                  "value": traj_spec, "reward": traj_spec, "done": traj_spec, "uncertainty": traj_spec,
-                  "last_value": P(AXIS), "hidden0": P(AXIS), "learn_key": P()}
+    # sharding: the parameters, optimiser and key replicated, every per-env leaf split by env
+    mesh = Mesh(np.array(devices), (AXIS,))
+    rep = NamedSharding(mesh, P())
+    state_sharding = TrainState(*([rep] * 3), *([NamedSharding(mesh, P(AXIS))] * 4))
+    state_spec = TrainState(P(), P(), P(), P(AXIS), P(AXIS), P(AXIS), P(AXIS))
+    per_step = P(None, AXIS)  # trajectories [T, B, ...]
+    traj_specs = {k: per_step for k in ("obs", "reset", "action", "logp", "value", "reward", "done", "uncertainty")}
+    traj_specs.update(last_value=P(AXIS), hidden0=P(AXIS), learn_key=P())
     if pcfg.stop_head:
-        traj_specs["stop_ok"] = traj_spec
+        traj_specs["stop_ok"] = per_step
 
     def smap(f, in_specs, out_specs):
-        return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+        return jax.shard_map(functools.partial(f, setup), mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                             check_vma=False)
 
-    update = jax.jit(smap(update_local, (state_spec, P()), (state_spec, P())), donate_argnums=0)
-    rollout = jax.jit(smap(rollout_only, (state_spec, P()), (state_spec, traj_specs, P())))
-    learn = jax.jit(smap(learn_only, (state_spec, traj_specs, P()), (state_spec, P())))
-
+    update = jax.jit(smap(ppo.update, (state_spec, P()), (state_spec, P())), donate_argnums=0)
+    rollout = jax.jit(smap(ppo.rollout_only, (state_spec, P()), (state_spec, traj_specs, P())))
+    learn = jax.jit(smap(ppo.learn_only, (state_spec, traj_specs, P()), (state_spec, P())))
+    init_jit = jax.jit(init_fn, out_shardings=state_sharding)
     env_params = jax.tree.map(lambda x: global_array(x, rep), env_params)
 
     def init(key):
@@ -564,9 +357,8 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         return init_jit(np.asarray(key), env_params)
 
     tr = Trainer(cfg=cfg, env=env, env_params=env_params, policy_cfg=pcfg, mesh=mesh,
-                 num_updates=num_updates, steps_per_update=steps_per_update,
-                 state_sharding=state_sharding, init=init, update=update, rollout=rollout,
-                 learn=learn)
+                 num_updates=num_updates, steps_per_update=B * T, state_sharding=state_sharding,
+                 init=init, update=update, rollout=rollout, learn=learn)
     tr.state_shape = jax.eval_shape(init_fn, jax.random.PRNGKey(0), env_params)
     return tr
 
