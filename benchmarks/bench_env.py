@@ -112,7 +112,7 @@ def obs_bytes_per_step(env) -> int:
     """Bytes of one env's observation as the trainer stores it (``trainer.compact_obs``: the packed
     uint32 pixels, H·W·4 bytes, plus the target, teacher and previous-action scalars) — what a
     step must write at the least; the decoded rgb/depth/mask are fused away when unused."""
-    from gtajax.learn.policy_input import compact_obs
+    from gtajax.learn.agent import compact_obs
 
     params = env.default_params()
     obs, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), params)

@@ -73,7 +73,8 @@ def bench_one(args, resolution, num_envs):
 
     from benchmarks.xla_cost import program_cost
     from gtajax.learn import trainer as T
-    from gtajax.learn.policy import apply_policy, num_params
+    from gtajax.learn import agent
+    from gtajax.learn.policy import num_params
     from gtajax.train import parse_config
 
     M = (max(1, (num_envs * args.num_steps) // args.minibatch) if args.minibatch
@@ -163,11 +164,11 @@ def bench_one(args, resolution, num_envs):
              "total": program_cost(upd)}
     per_step = {k: {"flops": c["flops"] * nd / steps, "bytes": c["bytes accessed"] * nd / steps}
                 for k, c in costs.items()}
-    # the policy alone: apply_policy on one step of the whole batch, a one-device program
+    # the policy alone: the agent's step (learn/agent.act, greedy) on the whole batch, one device
     pcfg = tr.policy_cfg
 
     def policy_step(params, cobs, hidden, reset, embeddings):
-        return apply_policy(params, pcfg, T.policy_obs(cobs, embeddings, pcfg), hidden, reset)
+        return agent.act(params, pcfg, cobs, embeddings, hidden, reset)
 
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
                             (state.params, state.obs, state.hidden, state.reset, tr.env_params.embeddings))

@@ -94,8 +94,8 @@ class LoadedPolicy:
     def __init__(self, run_dir: str, greedy: bool = False):
         import jax
 
-        from gtajax.learn import trainer as T
-        from gtajax.learn.policy import apply_policy, initial_hidden
+        from gtajax.learn import agent
+        from gtajax.learn.policy import initial_hidden
 
         self.cfg, self.params, self.pcfg, self.ecfg, _ = load_run(str(run_dir))
         self.env_overrides = {"feedback": self.ecfg.feedback, "resolution": self.ecfg.resolution,
@@ -105,10 +105,10 @@ class LoadedPolicy:
 
         @jax.jit
         def act(params, key, obs, hidden, reset, embeddings):
-            pobs = T.policy_obs(T.compact_obs(obs, feedback), embeddings, pcfg)
-            logits, _, hidden = apply_policy(params, pcfg, pobs, hidden, reset)
-            a = jax.numpy.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
-            return a.astype(jax.numpy.int32), hidden
+            noise = None if greedy else jax.random.gumbel(key, (1, pcfg.num_actions), jax.numpy.float32)
+            a, _, _, hidden, _ = agent.act(params, pcfg, agent.compact_obs(obs, feedback), embeddings, hidden,
+                                           reset, noise)
+            return a, hidden
 
         self._act = act
         from gtajax.env import language
@@ -178,8 +178,8 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
     import jax.numpy as jnp
 
     from gtajax.env.core import EnvParams, ObjectNavEnv
-    from gtajax.learn import trainer as T
-    from gtajax.learn.policy import apply_policy, initial_hidden
+    from gtajax.learn import agent
+    from gtajax.learn.policy import initial_hidden
     from gtajax.world.objects import NUM_CATEGORIES
 
     env = ObjectNavEnv(env_cfg, bank=_bank(env_cfg.split, env_cfg.kitchens, env_cfg.scenes, env_cfg.resolution))
@@ -199,7 +199,7 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
         """Every episode's first state and frame (``cap`` rows, the first ``n`` real) and the pool."""
         ekeys = jax.vmap(lambda e: jax.random.split(jax.random.fold_in(key, e)))(jnp.arange(cap))
         obs, st0 = reset(ekeys[:, 0], per_episode)
-        cobs0 = T.compact_obs(obs, feedback_mode)
+        cobs0 = agent.compact_obs(obs, feedback_mode)
         st, cobs = jax.tree.map(lambda x: x[:p], (st0, cobs0))
         rec = jax.eval_shape(lambda: step(ekeys[:p, 1], st, jnp.zeros((p,), jnp.int32), per_episode)[4])
         rec = jax.tree.map(lambda x: jnp.zeros((cap,) + x.shape[1:], x.dtype), rec["episode"])
@@ -216,17 +216,16 @@ def _evaluator(env_cfg, pcfg, episodes: int, greedy: bool, chunk: int, pool: int
             live = cur < n
             keys = jax.vmap(jax.random.fold_in)(run_keys[jnp.minimum(cur, cap - 1)], st.t)
             keys = jax.vmap(jax.random.split)(keys)
-            pobs = T.policy_obs(cobs, ep.embeddings, pcfg)
-            logits, _, h = apply_policy(params, pcfg, pobs, h, rst)
-            a = jnp.argmax(logits, -1) if greedy else jax.vmap(jax.random.categorical)(keys[:, 0], logits)
-            obs, st, _, done, info = step(keys[:, 1], st, a.astype(jnp.int32), ep)
+            noise = None if greedy else jax.vmap(lambda k: jax.random.gumbel(k, (pcfg.num_actions,), jnp.float32))(keys[:, 0])
+            a, _, _, h, _ = agent.act(params, pcfg, cobs, ep.embeddings, h, rst, noise)
+            obs, st, _, done, info = step(keys[:, 1], st, a, ep)
             done = done & live
             rec = jax.tree.map(lambda r, e: r.at[jnp.where(done, cur, cap)].set(e, mode="drop"), rec, info["episode"])
             # the next episodes, in slot order (each finished one has handed its slot on)
             new = jnp.minimum(p, n) + fin + jnp.cumsum(done.astype(jnp.int32)) - 1
             take = done & (new < n)
             first = jax.tree.map(lambda x: x[jnp.minimum(new, cap - 1)], (st0, cobs0))
-            st, cobs = pick(take, first, (st, T.compact_obs(obs, feedback_mode)))
+            st, cobs = pick(take, first, (st, agent.compact_obs(obs, feedback_mode)))
             cur = jnp.where(done, jnp.where(take, new, cap), cur).astype(jnp.int32)
             return _Pool(st, cobs, h, take.astype(jnp.float32), cur, fin + jnp.sum(done.astype(jnp.int32)), rec), None
 

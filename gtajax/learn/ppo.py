@@ -24,8 +24,8 @@ import jax.numpy as jnp
 from gtajax import metrics as metrics_lib
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_update, clip_by_global_norm
-from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq, percept
-from gtajax.learn.policy_input import compact_obs, policy_obs
+from gtajax.learn.agent import act, compact_obs, policy_obs
+from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq
 
 F32 = jnp.float32
 
@@ -147,7 +147,7 @@ class TrainState(NamedTuple):
     opt: Any
     key: jax.Array  # uint32 [2], replicated
     env_state: Any  # EnvState, leaves [B, ...]
-    obs: dict  # compact obs (learn/policy_input.py), leaves [B, ...]
+    obs: dict  # compact obs (learn/agent.py), leaves [B, ...]
     hidden: jax.Array  # [B, H] GRU state after the last step
     reset: jax.Array  # float32 [B]: 1 where the next step starts an episode
 
@@ -200,12 +200,8 @@ def rollout(s: PPOSetup, state: TrainState, eparams, key):
     def step(carry, k):
         env_state, cobs, hidden, reset, acc = carry
         k_act, k_env = jax.random.split(k)
-        pobs = policy_obs(cobs, eparams.embeddings, pcfg)
-        # kept for the update: its epochs then never rerun the frozen encoder
-        pobs["percept"] = percept(params, pobs["pixels"])
-        logits, value, hidden_new = apply_policy(params, pcfg, pobs, hidden, reset)
         gumbel = _local_rows(s, jax.random.gumbel(k_act, (B, A), F32))
-        action = jnp.argmax(logits + gumbel, axis=-1).astype(jnp.int32)
+        action, logits, value, hidden_new, feats = act(params, pcfg, cobs, eparams.embeddings, hidden, reset, gumbel)
         logp = dist.log_prob(logits, action)
         keys = _local_rows(s, jax.random.split(k_env, B))
         obs2, env_state2, reward, done, info = jax.vmap(s.env.step, in_axes=(0, 0, 0, None))(
@@ -217,7 +213,8 @@ def rollout(s: PPOSetup, state: TrainState, eparams, key):
                     lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
                     teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
         acc = jax.tree.map(jnp.add, acc, sums)
-        tr = {"obs": dict(cobs, percept=pobs["percept"]), "reset": reset, "action": action, "logp": logp,
+        # the frozen features kept for the update: its epochs then never rerun the encoder
+        tr = {"obs": dict(cobs, percept=feats), "reset": reset, "action": action, "logp": logp,
               "value": value, "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
         if pcfg.stop_head:
             tr["stop_ok"] = info["stop_would_succeed"]

@@ -34,7 +34,7 @@ from gtajax.learn import perception as perception_lib
 from gtajax.learn import ppo
 from gtajax.learn.adam import adam_init, linear_schedule
 from gtajax.learn.policy import PolicyConfig, init_policy, initial_hidden
-from gtajax.learn.policy_input import compact_obs, policy_obs  # noqa: F401 - kept importable as trainer.*
+from gtajax.learn.agent import compact_obs, policy_obs  # noqa: F401 - kept importable as trainer.*
 from gtajax.learn.ppo import AXIS, PPOLossConfig, TrainState
 
 F32 = jnp.float32

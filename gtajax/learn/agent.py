@@ -1,4 +1,6 @@
-"""The policy's input: what the rollout stores of each observation, and what the policy reads.
+"""The agent between the env and the policy: what the rollout stores of each observation
+(:func:`compact_obs`), what the policy reads of it (:func:`policy_obs`), and the one policy step
+that training, evaluation, the replay tool and the benchmarks all take (:func:`act`).
 
 What the rollout stores per step (the cheapest exact representation of the policy's input):
 
@@ -28,7 +30,7 @@ import jax.numpy as jnp
 
 from gtajax.env import language
 from gtajax.env.core import ASK
-from gtajax.learn.policy import PolicyConfig
+from gtajax.learn.policy import PolicyConfig, apply_policy, percept
 from gtajax.render import packed
 from gtajax.world.objects import NUM_CATEGORIES
 
@@ -68,3 +70,16 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig) -> dict:
     if "percept" in cobs:  # the frozen encoder's features, computed once in the rollout
         obs["percept"] = cobs["percept"]
     return obs
+
+
+def act(params, pcfg: PolicyConfig, cobs: dict, embeddings, hidden, reset, noise=None):
+    """One policy step on compact observations ``[B, ...]``: ``(action [B] int32, logits [B, A],
+    value [B], hidden [B, H], percept)``, the last the frozen encoder's features of the frames
+    (the rollout stores them for the update). The action is ``argmax(logits + noise)``: Gumbel
+    noise ``[B, A]`` samples the policy's categorical (as ``jax.random.categorical`` does),
+    ``None`` takes the most likely action."""
+    pobs = policy_obs(cobs, embeddings, pcfg)
+    pobs["percept"] = percept(params, pobs["pixels"])
+    logits, value, hidden = apply_policy(params, pcfg, pobs, hidden, reset)
+    action = jnp.argmax(logits if noise is None else logits + noise, axis=-1).astype(jnp.int32)
+    return action, logits, value, hidden, pobs["percept"]
