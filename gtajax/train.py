@@ -515,55 +515,78 @@ def run(cfg) -> int:
 
 
 def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
-    import yaml
-
+    """The run in its locked folder: the folder's files, the build, the state (restored or new),
+    the compile, then the training loop (:class:`_Loop`)."""
     out = cfg.out
     kind, ckpt = _inspect(cfg, cfgd)  # again: another process may have written before we locked
-    cfg_path = os.path.join(out, CONFIG)
     if is_main:
         ckpt_lib.remove_stale_tmp(out)
     num_updates = cfg.total_steps // (cfg.num_envs * cfg.num_steps)
-    start_update = 0
+    start_update = int(ckpt[1]["update"]) if ckpt is not None else 0
     if ckpt is not None:
-        meta = ckpt[1]
-        start_update = int(meta["update"])
         if is_main:
-            # checkpoint.json is the npz's readable copy: repair it when a kill left it behind
-            try:
-                with open(os.path.join(out, CHECKPOINT_META)) as f:
-                    copy_ok = json.load(f) == meta
-            except (OSError, ValueError):
-                copy_ok = False
-            if not copy_ok:
-                ckpt_lib.write_meta_copy(out, meta)
+            _repair_meta_copy(out, ckpt[1])
         if start_update >= num_updates:
             print(f"run in {out!r} is already finished ({start_update} updates)")
             return 0
-
-    wrote: list[str] = []  # files this process created for a new run (removed on a user error)
-    if is_main:
-        if ckpt is not None:
-            # drop metrics lines past the checkpoint (they will be recomputed)
-            rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
-            atomic_write(os.path.join(out, METRICS),
-                         lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
-        else:
-            if kind == "restart":
-                print(f"note: {out!r} holds no checkpoint yet: starting its run from update 0", file=sys.stderr)
-            elif kind == "replace":
-                print(f"note: replacing the {CONFIG} of a run in {out!r} that never trained", file=sys.stderr)
-            else:
-                wrote = [cfg_path, os.path.join(out, METRICS)]
-            # config first: a run killed in its build or compile can be resumed (from update 0)
-            atomic_write(cfg_path, lambda f: f.write(yaml.safe_dump(cfgd, sort_keys=False).encode()))
-            atomic_write(os.path.join(out, METRICS), lambda f: None)
+    wrote = _prepare_folder(cfg, cfgd, kind, ckpt is not None, start_update) if is_main else []
 
     _phase("build")
     t_build = time.perf_counter()
+    tr = _build(cfg, devices, is_main, wrote, created, T)
+    state, window = _restore_or_init(cfg, tr, ckpt, len(devices), np, jax, T)
+    build_s = time.perf_counter() - t_build
+
+    _phase("compile")
+    t0 = time.perf_counter()
+    with progress.phase("compiling the update", done="compiled"):
+        update = tr.update.lower(state, tr.env_params).compile()
+    compile_s = time.perf_counter() - t0
+    loop = _Loop(cfg, cfgd, tr, len(devices), is_main, start_update, ckpt is not None, window, np, jax, T)
+    return loop.run(state, update, build_s, compile_s)
+
+
+def _repair_meta_copy(out: str, meta: dict) -> None:
+    """checkpoint.json is the npz's readable copy: rewrite it when a kill left it behind."""
     try:
-        tr = T.make_train(cfg, devices)  # the kitchen bank: gtajax.bank_cache, progress per kitchen
+        with open(os.path.join(out, CHECKPOINT_META)) as f:
+            copy_ok = json.load(f) == meta
+    except (OSError, ValueError):
+        copy_ok = False
+    if not copy_ok:
+        ckpt_lib.write_meta_copy(out, meta)
+
+
+def _prepare_folder(cfg, cfgd, kind: str, resuming: bool, start_update: int) -> list[str]:
+    """The main process's files before the build: a resumed run's metrics cut back to its
+    checkpoint; a new run's config.yaml (first: a run killed in its build or compile can be
+    resumed, from update 0) and empty metrics. Returns the files a new run created."""
+    import yaml
+
+    out, cfg_path = cfg.out, os.path.join(cfg.out, CONFIG)
+    if resuming:  # drop metrics lines past the checkpoint (they will be recomputed)
+        rows = [r for r in read_metrics(out) if int(r.get("update", 0)) <= start_update]
+        atomic_write(os.path.join(out, METRICS), lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows).encode()))
+        return []
+    wrote = []
+    if kind == "restart":
+        print(f"note: {out!r} holds no checkpoint yet: starting its run from update 0", file=sys.stderr)
+    elif kind == "replace":
+        print(f"note: replacing the {CONFIG} of a run in {out!r} that never trained", file=sys.stderr)
+    else:
+        wrote = [cfg_path, os.path.join(out, METRICS)]
+    atomic_write(cfg_path, lambda f: f.write(yaml.safe_dump(cfgd, sort_keys=False).encode()))
+    atomic_write(os.path.join(out, METRICS), lambda f: None)
+    return wrote
+
+
+def _build(cfg, devices, is_main, wrote, created, T):
+    """The trainer (the kitchen bank: gtajax.bank_cache, progress per kitchen). A new run that
+    cannot be built leaves nothing behind."""
+    try:
+        return T.make_train(cfg, devices)
     except (T.ConfigError, UserError) as e:
-        if is_main:  # a new run that cannot be built leaves nothing behind
+        if is_main:
             for path in wrote:
                 if os.path.exists(path):
                     os.remove(path)
@@ -571,153 +594,172 @@ def _run_locked(cfg, cfgd, devices, is_main, created, np, jax, T) -> int:
                 from gtajax.runlock import LOCK
 
                 try:
-                    os.remove(os.path.join(out, LOCK))
-                    os.rmdir(out)
+                    os.remove(os.path.join(cfg.out, LOCK))
+                    os.rmdir(cfg.out)
                 except OSError:
                     pass
         raise UserError(str(e)) from None
 
+
+def _restore_or_init(cfg, tr, ckpt, num_devices, np, jax, T):
+    """``(state, metrics window)``: the checkpoint's, placed on the devices, or a new run's."""
     window = {k: np.float64(0.0) for k in T.WINDOW_KEYS}
-    if ckpt is not None:
-        arrays, meta = ckpt
-        state_np = {k[len("train/"):]: v for k, v in arrays.items() if k.startswith("train/")}
-        try:
-            state_host = T.unflatten_state(tr.state_shape, state_np)
-        except T.ConfigError as e:
-            raise UserError(f"checkpoint in {out!r} does not fit this configuration: {e}") from None
-        for k in T.WINDOW_KEYS:
-            if f"window/{k}" in arrays:
-                window[k] = np.float64(arrays[f"window/{k}"])
-        if meta.get("devices") != len(devices):
-            print(f"warning: checkpoint was written with {meta.get('devices')} devices, resuming on "
-                  f"{len(devices)}: the continuation is valid but not bit-identical", file=sys.stderr)
-        state = tr.place(state_host)
-    else:
+    if ckpt is None:
         with progress.phase("initialising the environments", done="initialised"):
-            state = tr.init(jax.random.PRNGKey(cfg.seed))
-    build_s = time.perf_counter() - t_build
+            return tr.init(jax.random.PRNGKey(cfg.seed)), window
+    arrays, meta = ckpt
+    state_np = {k[len("train/"):]: v for k, v in arrays.items() if k.startswith("train/")}
+    try:
+        state_host = T.unflatten_state(tr.state_shape, state_np)
+    except T.ConfigError as e:
+        raise UserError(f"checkpoint in {cfg.out!r} does not fit this configuration: {e}") from None
+    for k in T.WINDOW_KEYS:
+        if f"window/{k}" in arrays:
+            window[k] = np.float64(arrays[f"window/{k}"])
+    if meta.get("devices") != num_devices:
+        print(f"warning: checkpoint was written with {meta.get('devices')} devices, resuming on "
+              f"{num_devices}: the continuation is valid but not bit-identical", file=sys.stderr)
+    return tr.place(state_host), window
 
-    _phase("compile")
-    t0 = time.perf_counter()
-    with progress.phase("compiling the update", done="compiled"):
-        update = tr.update.lower(state, tr.env_params).compile()
-    all_finite = _all_finite_fn()
-    compile_s = time.perf_counter() - t0
-    last_saved = {"update": start_update if ckpt is not None else None}
 
-    def diverged(u, what) -> int:
-        kept = (f"the last good checkpoint (update {last_saved['update']}) is kept" if last_saved["update"] is not None
+class _Loop:
+    """The training loop: one compiled update per iteration, then the checks (a non-finite loss or
+    parameter stops the run before any log line or checkpoint), the metrics line every
+    ``log_every`` updates, the checkpoint every ``checkpoint_every`` (and at the end, and on
+    Ctrl-C)."""
+
+    def __init__(self, cfg, cfgd, tr, num_devices, is_main, start_update, resumed, window, np, jax, T):
+        self.cfg, self.cfgd, self.tr, self.num_devices, self.is_main = cfg, cfgd, tr, num_devices, is_main
+        self.start_update, self.window, self.np, self.jax, self.T = start_update, window, np, jax, T
+        self.last_saved = start_update if resumed else None  # the update of the newest checkpoint
+        self.recent_sr = float("nan")
+        self.all_finite = _all_finite_fn()
+        self.bar = None
+
+    def diverged(self, u, what) -> int:
+        kept = (f"the last good checkpoint (update {self.last_saved}) is kept" if self.last_saved is not None
                 else "no checkpoint had been written yet")
         print(f"\nerror: training diverged at update {u}: non-finite {what}; stopped without writing a "
-              f"checkpoint; in {out!r} {kept} (a smaller lr or max_grad_norm may help)", file=sys.stderr)
+              f"checkpoint; in {self.cfg.out!r} {kept} (a smaller lr or max_grad_norm may help)", file=sys.stderr)
         return EXIT_DIVERGED
 
-    def checkpoint(u, state, finished=False):
+    def checkpoint(self, u, state, finished=False) -> None:
+        np, tr = self.np, self.tr
         # host_array gathers env shards from every host (a collective: all processes call it)
-        arrays = {f"train/{k}": T.host_array(v) for k, v in T.flatten_state(state).items()}
-        if not is_main:
+        arrays = {f"train/{k}": self.T.host_array(v) for k, v in self.T.flatten_state(state).items()}
+        if not self.is_main:
             return
-        arrays.update({f"window/{k}": np.asarray(v, np.float64) for k, v in window.items()})
+        arrays.update({f"window/{k}": np.asarray(v, np.float64) for k, v in self.window.items()})
         meta = {"format": FORMAT, "update": u, "env_steps": u * tr.steps_per_update,
-                "num_updates": tr.num_updates, "finished": finished, "devices": len(devices),
-                "config": cfgd, "jax": jax.__version__, "embeddings": "gtajax/env/data/language_table.npz"}
-        save_checkpoint(out, arrays, meta)
-        last_saved["update"] = u
+                "num_updates": tr.num_updates, "finished": finished, "devices": self.num_devices,
+                "config": self.cfgd, "jax": self.jax.__version__, "embeddings": "gtajax/env/data/language_table.npz"}
+        save_checkpoint(self.cfg.out, arrays, meta)
+        self.last_saved = u
 
-    interrupt = _Interrupt()
-    old_handler = signal.signal(signal.SIGINT, interrupt)
-    _phase("training")
-    # test hooks: the process sends itself SIGKILL / SIGINT right after update N (logged and
-    # checkpointed as usual), which makes kill-and-resume tests deterministic
-    kill_at = int(os.environ.get("GTAJAX_DEBUG_SIGKILL_AT_UPDATE", "0"))
-    sigint_at = int(os.environ.get("GTAJAX_DEBUG_SIGINT_AT_UPDATE", "0"))
-    total = tr.num_updates * tr.steps_per_update
-    bar = None
-    if not is_main:
-        pass
-    elif not cfg.quiet:
-        from tqdm import tqdm
+    def log(self, done_u, m, metrics_f) -> None:
+        """The metrics line of the window that ends with update ``done_u``; the bar or the line."""
+        np, tr = self.np, self.tr
+        steps = done_u * tr.steps_per_update
+        now = time.perf_counter()
+        sps = (steps - self.steps_last) / max(now - self.t_last, 1e-9)
+        self.t_last, self.steps_last = now, steps
+        summ = self.T.summarize(self.window)
+        row = {"update": done_u, "env_steps": steps, "time": now - self.t_run, "sps": sps}
+        for k in ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac",
+                  "grad_norm", "lr", "value_mean"):
+            row[k] = _json_float(m[k])
+        if "stop_aux_loss" in m:  # the Stop head's BCE (stop_aux_coef > 0)
+            row["stop_aux_loss"] = _json_float(m["stop_aux_loss"])
+        row["reward_mean"] = _json_float(m["reward_sum"] / tr.steps_per_update)
+        row["lambda_step_mean"] = _json_float(m["lambda_step_sum"] / tr.steps_per_update)
+        row.update({k: _json_float(v) for k, v in summ.items()})
+        row["episodes"] = int(self.window["episodes"])
+        metrics_f.write(json.dumps(row) + "\n")
+        metrics_f.flush()
+        self.window = {k: np.float64(0.0) for k in self.T.WINDOW_KEYS}
+        if summ["episodes"]:
+            self.recent_sr = summ["sr"]
+        ent, kl = float(m["entropy"]), float(m["approx_kl"])
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={self.recent_sr:.3f} ask={summ['ask_pct']:.1f}% "
+                                     f"ent={ent:.2f}", refresh=False)
+        elif self.is_main:
+            eta = (tr.num_updates * tr.steps_per_update - steps) / max(sps, 1e-9)
+            print(f"update {done_u}/{tr.num_updates} steps {_fmt_steps(steps)} sps {sps:,.0f} "
+                  f"sr {self.recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {ent:.3f} "
+                  f"kl {kl:.4f} eta {eta / 60:.1f} min", flush=True)
 
-        bar = tqdm(total=total, initial=start_update * tr.steps_per_update, unit="step",
-                   unit_scale=True, dynamic_ncols=True, smoothing=0.1, file=sys.stderr)
-    else:
-        print(f"{tr.num_updates} updates of {tr.steps_per_update} steps on {len(devices)} device(s); "
-              f"build {build_s:.1f}s, compile {compile_s:.1f}s", flush=True)
-    metrics_f = open(os.path.join(out, METRICS), "a") if is_main else open(os.devnull, "w")
-    t_run = time.perf_counter()
-    t_last, steps_last = t_run, start_update * tr.steps_per_update
-    recent_sr = float("nan")
-    try:
-        for u in range(start_update, tr.num_updates):
-            state, m = update(state, tr.env_params)
-            m = jax.tree.map(T.host_array, m)
-            done_u = u + 1
-            # a non-finite loss or parameter ends the run here: no log line, no checkpoint
-            bad = [k for k in FINITE_METRICS if k in m and not np.isfinite(np.asarray(m[k])).all()]
-            if bad:
-                return diverged(done_u, "loss statistics (" + ", ".join(bad) + ")")
-            if not bool(T.host_array(all_finite((state.params, state.opt)))):
-                return diverged(done_u, "parameters")
-            for k in T.WINDOW_KEYS:
-                window[k] += np.float64(m[k])
-            steps = done_u * tr.steps_per_update
-            if done_u % cfg.log_every == 0 or done_u == tr.num_updates:
-                now = time.perf_counter()
-                sps = (steps - steps_last) / max(now - t_last, 1e-9)
-                t_last, steps_last = now, steps
-                summ = T.summarize(window)
-                row = {"update": done_u, "env_steps": steps, "time": now - t_run, "sps": sps}
-                for k in ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac",
-                          "grad_norm", "lr", "value_mean"):
-                    row[k] = _json_float(m[k])
-                if "stop_aux_loss" in m:  # the Stop head's BCE (stop_aux_coef > 0)
-                    row["stop_aux_loss"] = _json_float(m["stop_aux_loss"])
-                row["reward_mean"] = _json_float(m["reward_sum"] / tr.steps_per_update)
-                row["lambda_step_mean"] = _json_float(m["lambda_step_sum"] / tr.steps_per_update)
-                row.update({k: _json_float(v) for k, v in summ.items()})
-                row["episodes"] = int(window["episodes"])
-                metrics_f.write(json.dumps(row) + "\n")
-                metrics_f.flush()
-                window = {k: np.float64(0.0) for k in T.WINDOW_KEYS}
-                if summ["episodes"]:
-                    recent_sr = summ["sr"]
-                ent, kl = float(m["entropy"]), float(m["approx_kl"])
-                if bar is not None:
-                    bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={recent_sr:.3f} ask={summ['ask_pct']:.1f}% "
-                                        f"ent={ent:.2f}", refresh=False)
-                elif is_main:
-                    eta = (total - steps) / max(sps, 1e-9)
-                    print(f"update {done_u}/{tr.num_updates} steps {_fmt_steps(steps)} sps {sps:,.0f} "
-                          f"sr {recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {ent:.3f} "
-                          f"kl {kl:.4f} eta {eta / 60:.1f} min", flush=True)
-            if bar is not None:
-                bar.update(tr.steps_per_update)
-            if sigint_at and done_u == sigint_at:
-                os.kill(os.getpid(), signal.SIGINT)
-            last = done_u == tr.num_updates
-            if last or done_u % cfg.checkpoint_every == 0 or interrupt.requested:
-                checkpoint(done_u, state, finished=last)
-            if kill_at and done_u == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-            if interrupt.requested and not last:
-                print(f"\ninterrupted: checkpoint of update {done_u} saved in {out!r}; "
-                      "continue with resume=true", file=sys.stderr)
-                return EXIT_INTERRUPTED
-    except KeyboardInterrupt:
-        print(f"\ninterrupted again: stopped without saving (the last checkpoint in {out!r} is intact)",
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
-    finally:
-        metrics_f.close()
-        if bar is not None:
-            bar.close()
-        signal.signal(signal.SIGINT, old_handler)
-    wall = time.perf_counter() - t_run
-    done_steps = (tr.num_updates - start_update) * tr.steps_per_update
-    print(f"done: {tr.num_updates} updates, {_fmt_steps(total)} steps in {wall:.1f}s "
-          f"({done_steps / max(wall, 1e-9):,.0f} steps/s; compile {compile_s:.1f}s); run folder {out!r}",
-          file=sys.stderr if not cfg.quiet else sys.stdout)
-    return 0
+    def step_ok(self, done_u, state, m):
+        """None, or the exit status of a run that diverged at this update."""
+        np, T = self.np, self.T
+        bad = [k for k in FINITE_METRICS if k in m and not np.isfinite(np.asarray(m[k])).all()]
+        if bad:
+            return self.diverged(done_u, "loss statistics (" + ", ".join(bad) + ")")
+        if not bool(T.host_array(self.all_finite((state.params, state.opt)))):
+            return self.diverged(done_u, "parameters")
+        return None
+
+    def run(self, state, update, build_s, compile_s) -> int:
+        cfg, tr, np = self.cfg, self.tr, self.np
+        interrupt = _Interrupt()
+        old_handler = signal.signal(signal.SIGINT, interrupt)
+        _phase("training")
+        # test hooks: the process sends itself SIGKILL / SIGINT right after update N (logged and
+        # checkpointed as usual), which makes kill-and-resume tests deterministic
+        kill_at = int(os.environ.get("GTAJAX_DEBUG_SIGKILL_AT_UPDATE", "0"))
+        sigint_at = int(os.environ.get("GTAJAX_DEBUG_SIGINT_AT_UPDATE", "0"))
+        total = tr.num_updates * tr.steps_per_update
+        if self.is_main and not cfg.quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=self.start_update * tr.steps_per_update, unit="step",
+                            unit_scale=True, dynamic_ncols=True, smoothing=0.1, file=sys.stderr)
+        elif self.is_main:
+            print(f"{tr.num_updates} updates of {tr.steps_per_update} steps on {self.num_devices} device(s); "
+                  f"build {build_s:.1f}s, compile {compile_s:.1f}s", flush=True)
+        metrics_f = open(os.path.join(cfg.out, METRICS), "a") if self.is_main else open(os.devnull, "w")
+        self.t_run = time.perf_counter()
+        self.t_last, self.steps_last = self.t_run, self.start_update * tr.steps_per_update
+        try:
+            for u in range(self.start_update, tr.num_updates):
+                state, m = update(state, tr.env_params)
+                m = self.jax.tree.map(self.T.host_array, m)
+                done_u = u + 1
+                stop = self.step_ok(done_u, state, m)
+                if stop is not None:
+                    return stop
+                for k in self.T.WINDOW_KEYS:
+                    self.window[k] += np.float64(m[k])
+                if done_u % cfg.log_every == 0 or done_u == tr.num_updates:
+                    self.log(done_u, m, metrics_f)
+                if self.bar is not None:
+                    self.bar.update(tr.steps_per_update)
+                if sigint_at and done_u == sigint_at:
+                    os.kill(os.getpid(), signal.SIGINT)
+                last = done_u == tr.num_updates
+                if last or done_u % cfg.checkpoint_every == 0 or interrupt.requested:
+                    self.checkpoint(done_u, state, finished=last)
+                if kill_at and done_u == kill_at:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                if interrupt.requested and not last:
+                    print(f"\ninterrupted: checkpoint of update {done_u} saved in {cfg.out!r}; "
+                          "continue with resume=true", file=sys.stderr)
+                    return EXIT_INTERRUPTED
+        except KeyboardInterrupt:
+            print(f"\ninterrupted again: stopped without saving (the last checkpoint in {cfg.out!r} is intact)",
+                  file=sys.stderr)
+            return EXIT_INTERRUPTED
+        finally:
+            metrics_f.close()
+            if self.bar is not None:
+                self.bar.close()
+            signal.signal(signal.SIGINT, old_handler)
+        wall = time.perf_counter() - self.t_run
+        done_steps = (tr.num_updates - self.start_update) * tr.steps_per_update
+        print(f"done: {tr.num_updates} updates, {_fmt_steps(total)} steps in {wall:.1f}s "
+              f"({done_steps / max(wall, 1e-9):,.0f} steps/s; compile {compile_s:.1f}s); run folder {cfg.out!r}",
+              file=sys.stderr if not cfg.quiet else sys.stdout)
+        return 0
 
 
 def main(argv=None) -> int:
