@@ -1,4 +1,4 @@
-"""Dump AI2-THOR kitchens into the folder format ``gtajax.interop.thor`` imports (docs/thor.md).
+"""Dump AI2-THOR kitchens into the folder format ``gtajax.world.thor`` imports (docs/thor.md).
 
     python scripts/dump_thor_kitchen.py OUT_DIR [FloorPlan1 FloorPlan2 ...]   (default: the paper's 15)
 

@@ -1,4 +1,4 @@
-"""The AI2-THOR importer (gtajax.interop.thor) and its check command (gtajax.interop.thor_check).
+"""The AI2-THOR importer (gtajax.world.thor) and its check command (gtajax.interop.thor_check).
 
 The paper-kitchen tests read ``../shared/thor-kitchens`` beside the repository (reference data,
 never copied into the repo) and are skipped when it is absent.  A small hand-written THOR-format
@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gtajax.interop import thor, thor_check
+from gtajax.interop import thor_check
+from gtajax.world import thor
 from gtajax.world.kitchen import build_kitchen, load_kitchen
 from gtajax.world.spec import CELL, KitchenError, KitchenSpec
 

@@ -10,12 +10,14 @@ split                     kitchens            target categories
 ========================  ==================  ==========================
 
 ``scenes`` selects the kitchen set: ``builtin`` (the 15 shipped kitchens) or ``thor:<folder>``
-(AI2-THOR FloorPlans imported by ``gtajax.interop.thor``).
+(AI2-THOR FloorPlans imported by ``gtajax.world.thor``).
 """
 
 from __future__ import annotations
 
 from gtajax.world import objects
+from gtajax.world.kitchen_file import builtin_kitchen_names
+from gtajax.world.thor import thor_kitchen_refs
 
 SPLITS: dict[str, tuple[str, tuple[str, ...]]] = {
     "both_seen": ("train", objects.TRAIN_CATEGORIES),
@@ -38,12 +40,8 @@ def split_kitchens(split: str, scenes: str = "builtin") -> list[str]:
     """Kitchen references (names or paths) of a split's kitchen set."""
     kind, _ = SPLITS[check_split(split)]
     if scenes == "builtin":
-        from gtajax.world.kitchen_file import builtin_kitchen_names
-
         names = builtin_kitchen_names(kind)
     elif isinstance(scenes, str) and scenes.startswith("thor:"):
-        from gtajax.interop.thor import thor_kitchen_refs
-
         names = thor_kitchen_refs(scenes[len("thor:") :], kind)
     else:
         raise ValueError(f"unknown scenes {scenes!r}; allowed: builtin, thor:<folder>")

@@ -26,7 +26,7 @@ PAPER = [f"FloorPlan{i}" for i in (*range(1, 11), *range(21, 26))]
 
 def kitchen_figures(spec, folder, scene) -> dict:
     """Navigation and slot figures of one imported kitchen (``scene`` from ``build_scene``)."""
-    from gtajax.interop.thor import thor_reachable_cells
+    from gtajax.world.thor import thor_reachable_cells
 
     k = scene.kitchen
     data = np.zeros_like(k.navigable)
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(opts["out"])
     out.mkdir(parents=True, exist_ok=True)
 
-    from gtajax.interop.thor import load_thor_kitchen
+    from gtajax.world.thor import load_thor_kitchen
     from gtajax.scene import build_scene
     from gtajax.world.kitchen import build_kitchen
 
