@@ -286,9 +286,21 @@ def time_gym(cfg, batch, repeats, seed=0):
     }
 
 
+def _reference_env_module():
+    """The tests' NumPy oracle (tests/reference_env.py), loaded from its file: the benchmark times
+    it, and tests/ stays off sys.path."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gtajax_reference_env", REPO / "tests" / "reference_env.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def time_reference(env, cfg, seed=0):
-    sys.path.insert(0, str(REPO / "tests"))
-    from reference_env import ReferenceEnv, run_loop
+    ref_mod = _reference_env_module()
+    ReferenceEnv, run_loop = ref_mod.ReferenceEnv, ref_mod.run_loop
 
     params = env.default_params()
     ref = ReferenceEnv(env.scenes, env.config, np.asarray(params.categories),
