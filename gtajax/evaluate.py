@@ -76,16 +76,12 @@ def load_run(run_dir: str):
     from gtajax.learn.policy import init_policy
 
     template = jax.eval_shape(lambda k: init_policy(k, pcfg), jax.random.PRNGKey(0))
-    names = list(T._flat(template).keys())
-    leaves, treedef = jax.tree_util.tree_flatten(template)
+    prefix = "train/params/"
     try:
-        host = [arrays[f"train/params/{n}"] for n in names]
-    except KeyError as e:
-        raise UserError(f"checkpoint in {run_dir!r} has no policy parameter {e.args[0]!r}") from None
-    for n, a, t in zip(names, host, leaves):
-        if tuple(a.shape) != tuple(t.shape):
-            raise UserError(f"checkpoint parameter {n!r} has shape {list(a.shape)}, expected {list(t.shape)}")
-    return cfg, jax.tree_util.tree_unflatten(treedef, host), pcfg, ecfg, meta
+        params = T.unflatten_state(template, {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
+    except T.ConfigError as e:
+        raise UserError(f"the policy in {run_dir!r} does not fit its config: {e}") from None
+    return cfg, params, pcfg, ecfg, meta
 
 
 class LoadedPolicy:

@@ -212,8 +212,9 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
         raise ConfigError(str(e).splitlines()[0]) from None
 
 
-def _flat(tree):
-    """``{ "a/b/c": leaf }`` for a pytree (dict keys, attribute names, sequence indices)."""
+def flatten_tree(tree):
+    """``{ "a/b/c": leaf }`` for a pytree (dict keys, attribute names, sequence indices): the
+    names of a checkpoint's arrays."""
     out = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         parts = []
@@ -231,12 +232,13 @@ def _flat(tree):
 
 
 def flatten_state(state: TrainState) -> dict:
-    return _flat(state)
+    return flatten_tree(state)
 
 
-def unflatten_state(template: TrainState, arrays: dict) -> TrainState:
-    """Rebuild a state from ``flatten_state``-named arrays; checks names, shapes and dtypes."""
-    names = list(_flat(template).keys())
+def unflatten_state(template, arrays: dict):
+    """Rebuild a pytree (a :class:`TrainState`, or the policy's parameters) from
+    ``flatten_tree``-named arrays; checks names, shapes and dtypes (``ConfigError``, one line)."""
+    names = list(flatten_tree(template).keys())
     leaves, treedef = jax.tree_util.tree_flatten(template)
     missing = [n for n in names if n not in arrays]
     if missing:
