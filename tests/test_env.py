@@ -633,6 +633,29 @@ def test_invalid_actions_are_counted_no_ops(mode, bad, env_factory, env_params, 
     assert (obs["prev_action"][:m] == ROTATE_LEFT).all()
 
 
+@pytest.mark.parametrize("mode", ("segmentation",) + MODES_SMALL)
+def test_observations_lie_in_the_observation_space(mode, env_factory, env_params, reset_big):
+    """gymnax's spaces: every env's observation after a reset and after a step of random actions
+    lies in ``observation_space(params)`` (keys, shapes, dtypes, bounds), and ``action_space`` holds
+    exactly the actions ``step`` accepts."""
+    env = env_factory(mode)
+    space, acts = env.observation_space(env_params), env.action_space(env_params)
+    assert acts.n == env.num_actions == (6 if mode == "none" else 7)
+    assert all(acts.contains(np.int64(a)) for a in range(env.num_actions)) and not acts.contains(np.int64(env.num_actions))
+    st = reset_big if mode == "segmentation" else small_base(reset_big, env.num_actions)
+    b = len(np.asarray(st.t))
+    rng = np.random.default_rng(3)
+    for t in range(2):
+        a = jnp.asarray(rng.integers(0, env.num_actions, size=b), jnp.int32)
+        obs, st, _, _, _ = env.step_batch(jax.random.split(jax.random.PRNGKey(40 + t), b), st, a, env_params)
+        obs = jax.device_get(obs)
+        assert set(obs) == set(space.spaces), (sorted(obs), sorted(space.spaces))
+        for i in range(0, b, max(1, b // 8)):
+            one = {k: (np.asarray(v[i]) if v[i].ndim else v[i][()]) for k, v in obs.items()}
+            for k, sub in space.spaces.items():
+                assert sub.contains(one[k]), (mode, k, one[k].dtype, np.shape(one[k]))
+
+
 def test_config_errors(monkeypatch):
     from gtajax.env.core import EnvConfig, ObjectNavEnv
 

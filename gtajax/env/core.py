@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from gymnasium import spaces
 
 from gtajax import uncertainty as unc
 from gtajax.env import feedback as fb
@@ -321,6 +322,32 @@ class ObjectNavEnv:
     def scenes(self):
         self.default_params()
         return self._scenes
+
+    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
+        """The actions (gymnax's ``action_space(params)``): 0 MoveAhead … 5 Stop (6 Ask)."""
+        return spaces.Discrete(self.num_actions)
+
+    def observation_space(self, params: EnvParams | None = None) -> spaces.Dict:
+        """One env's observation as ``reset`` and ``step`` return it (gymnax's
+        ``observation_space(params)``; the gymnasium adapter's differs: see gtajax.interop.gym)."""
+        n, cfg = self.resolution, self.config
+        d = {
+            "pixels": spaces.Box(0, np.iinfo(np.uint32).max, (n, n), np.uint32),  # render/packed.py
+            "rgb": spaces.Box(0, 255, (n, n, 3), np.uint8),
+            # one unit over the packed maximum: the decoded float may round up by an ulp
+            "depth": spaces.Box(np.float32(0.0), np.float32((packed.DEPTH_MAX_UNITS + 1) / packed.DEPTH_SCALE),
+                                (n, n), np.float32),
+            "target": spaces.Discrete(objects.NUM_CATEGORIES),
+            "teacher_present": spaces.Box(np.float32(0.0), np.float32(1.0), (), np.float32),
+            "prev_action": spaces.Discrete(self.num_actions + 1),  # num_actions: the episode start
+        }
+        if cfg.feedback in fb.MASK_MODES:
+            d["mask"] = spaces.Box(np.float32(0.0), np.float32(1.0), (n, n), np.float32)
+        elif cfg.feedback == "binary":
+            d["feedback"] = spaces.Box(np.float32(-1.0), np.float32(1.0), (), np.float32)
+        elif cfg.feedback == "language":
+            d["feedback_index"] = spaces.Discrete(language.NUM_SENTENCES)
+        return spaces.Dict(d)
 
     # ---------------------------------------------------------------- episodes
     def _fresh(self, u, params: EnvParams) -> EnvState:
