@@ -9,6 +9,7 @@ timed call each per round, so slow minutes fall on every commit alike::
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD                 # env steps/s, 1024 envs
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD what=render batch=4096
     python -m benchmarks.ab_commits commits=bb81b52,HEAD what=train batch=512 rounds=6
+    python -m benchmarks.ab_commits commits=HEAD,HEAD what=train batch=512 overrides=;update_epochs=2
     python -m benchmarks.ab_commits commits=c31e7e0,HEAD what=identity batch=16 steps=24
     python -m benchmarks.ab_commits quick=true                           # smoke run (tests)
 
@@ -23,14 +24,15 @@ auto-reset; ``steps`` steps per call) on the both_seen kitchens (``kitchens=`` t
 separated); ``what=render``: ``benchmarks.bench_render.batched_cached(resolution, "packed")``,
 the hot-path frame, on ``kitchen_01``; ``what=train``: one fused PPO update of
 ``gtajax.learn.trainer`` at ``TrainConfig``'s defaults with ``num_envs = batch`` (env steps per
-call = ``batch * num_steps``; ``quick``: a 16 px, 8-env, 4-step update), on one XLA device per
-core. ``env`` and ``render`` run on one XLA device per worker; huge-page malloc on.  Writes
+call = ``batch * num_steps``; ``quick``: a 16 px, 8-env, 4-step update; ``overrides=``: other
+TrainConfig keys per commit, see ``_overrides``), on one XLA device per core. ``env`` and ``render`` run on one XLA device per worker; huge-page malloc on.  Writes
 ``benchmarks/results/ab_commits.json`` (``out=``) and prints per commit the median and best rate
 and the median of the per-round ratios to the first commit.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import statistics
@@ -46,7 +48,7 @@ from gtajax.cli import UserError, run_cli
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "ab_commits.json"
 DEFAULTS = {"commits": "HEAD~1,HEAD", "what": "env", "batch": 1024, "steps": 64, "resolution": 32, "rounds": 8,
-            "kitchens": "", "quick": False, "out": str(DEFAULT_OUT)}
+            "kitchens": "", "overrides": "", "quick": False, "out": str(DEFAULT_OUT)}
 WHATS = ("env", "render", "train", "identity")
 QUICK = {"batch": 8, "steps": 4, "resolution": 16, "rounds": 2, "kitchens": "kitchen_06"}
 
@@ -68,6 +70,7 @@ elif a["what"] == "train":
     kw = dict(num_envs=a["batch"], kitchens=[k for k in a["kitchens"].split(",") if k])
     if a["quick"]:
         kw.update(num_steps=4, num_minibatches=2, resolution=16)
+    kw.update(a["overrides"])  # this worker's TrainConfig keys (overrides=)
     tr = make_train(TrainConfig(**kw))
     box = [tr.init(np.asarray(jax.random.PRNGKey(0)))]
 
@@ -142,6 +145,40 @@ def _check(a: dict) -> dict:
     return a
 
 
+def _overrides(a: dict, n: int) -> list[dict]:
+    """``overrides=`` for ``what=train``: one entry per commit, ``;`` between them, ``+`` between
+    an entry's ``key=value`` pairs (values read as YAML: ``2``, ``1e-3``, ``true``); an empty entry
+    is the defaults. ``commits=HEAD,HEAD overrides=;update_epochs=2`` times two configs of one commit."""
+    raw = a["overrides"]
+    if not raw:
+        return [{} for _ in range(n)]
+    if a["what"] != "train":
+        raise UserError(f"overrides={raw!r}: only what=train takes TrainConfig overrides")
+    entries = raw.split(";")
+    if len(entries) != n:
+        raise UserError(f"overrides={raw!r} has {len(entries)} entries for {n} commits (';' between them)")
+    import yaml
+
+    from gtajax.learn.trainer import TrainConfig
+
+    types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
+    out = []
+    for e in entries:
+        d = {}
+        for pair in (p for p in e.split("+") if p):
+            k, sep, v = pair.partition("=")
+            if not sep or k not in types:
+                raise UserError(f"overrides entry {pair!r}: expected key=value with a TrainConfig key")
+            val = yaml.safe_load(v)
+            try:  # YAML 1.1 reads 1e-3 as text; the key's type decides
+                val = float(val) if types[k] == "float" else int(float(val)) if types[k] == "int" else val
+            except (TypeError, ValueError):
+                raise UserError(f"overrides entry {pair!r}: {v!r} is not a {types[k]}") from None
+            d[k] = val
+        out.append(d)
+    return out
+
+
 def resolve(commit: str) -> str:
     r = subprocess.run(["git", "rev-parse", "--short", commit], cwd=REPO, capture_output=True, text=True)
     if r.returncode:
@@ -160,7 +197,8 @@ def _run(a: dict) -> int:
         raise UserError("give at least two commits, e.g. commits=HEAD~1,HEAD")
     env = dict(os.environ, GTAJAX_NO_REEXEC="1")
     env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
-    payload = json.dumps({k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick")})
+    per_worker = _overrides(a, len(commits))
+    payload = {k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick")}
     if a["what"] in ("train", "identity"):  # PPO's update is sharded over the cores, as `python -m gtajax.train` does
         flags = env.get("XLA_FLAGS", "")
         env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
@@ -172,7 +210,8 @@ def _run(a: dict) -> int:
                 tree = Path(tmp) / f"{i}-{c}"
                 subprocess.run(["git", "worktree", "add", "-q", "--detach", str(tree), c], cwd=REPO, check=True)
                 trees.append(tree)
-                workers.append(subprocess.Popen([sys.executable, "-c", WORKER, payload], cwd=tree, text=True,
+                payload_i = json.dumps(dict(payload, overrides=per_worker[i]))
+                workers.append(subprocess.Popen([sys.executable, "-c", WORKER, payload_i], cwd=tree, text=True,
                                                 env=dict(env, PYTHONPATH=str(tree)), stdin=subprocess.PIPE,
                                                 stdout=subprocess.PIPE))
                 # compile one at a time: compiling beside a timed worker would skew nothing yet, but
@@ -201,14 +240,16 @@ def _run(a: dict) -> int:
         return _report_identity(a, commits, digests, t_start)
     unit = "frames_per_s" if a["what"] == "render" else "steps_per_s"
     base = times[0]
-    rows = [{"commit": c, f"{unit}_median": per_call / statistics.median(t), f"{unit}_best": per_call / min(t),
-             "ratio_to_first": statistics.median(b / x for b, x in zip(base, t)), "seconds": t} for c, t in zip(commits, times)]
+    rows = [{"commit": c, "overrides": o, f"{unit}_median": per_call / statistics.median(t),
+             f"{unit}_best": per_call / min(t), "ratio_to_first": statistics.median(b / x for b, x in zip(base, t)),
+             "seconds": t} for c, o, t in zip(commits, per_worker, times)]
     result = {"benchmark": "ab_commits", "settings": {k: a[k] for k in DEFAULTS if k != "out"}, "per_call": per_call,
               "load_average_end": os.getloadavg(), "wall_seconds": time.time() - t_start, "rows": rows}
     out = write_json(Path(a["out"]).name, result, Path(a["out"]).parent)
     print(f"| commit | {unit} median | best | ratio to {commits[0]} (median of rounds) |\n| --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['commit']} | {r[f'{unit}_median']:,.0f} | {r[f'{unit}_best']:,.0f} | ×{r['ratio_to_first']:.3f} |")
+        label = r["commit"] + "".join(f" {k}={v}" for k, v in r["overrides"].items())
+        print(f"| {label} | {r[f'{unit}_median']:,.0f} | {r[f'{unit}_best']:,.0f} | ×{r['ratio_to_first']:.3f} |")
     print(f"wrote {out}")
     return 0
 

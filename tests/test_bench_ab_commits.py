@@ -59,3 +59,19 @@ def test_identity_report_names_what_differs(tmp_path, capsys):
     assert "NO" in line and "train/params['v']['w']" in line and "-env/reward" in line and "+env/info['new']" in line
     rows = json.loads((tmp_path / "id.json").read_text())["rows"]
     assert rows[1]["differ"] == ["train/params['v']['w']"] and rows[1]["missing"] == ["env/reward"]
+
+
+def test_overrides_are_one_entry_per_commit(capsys):
+    """``overrides=`` gives each commit's worker its own TrainConfig keys (YAML values); a wrong
+    count, an unknown key or another ``what`` is one line."""
+    from benchmarks import ab_commits
+    from gtajax.cli import UserError
+
+    a = {**ab_commits.DEFAULTS, "what": "train", "overrides": ";update_epochs=2+lr=1e-3"}
+    assert ab_commits._overrides(a, 2) == [{}, {"update_epochs": 2, "lr": 1e-3}]
+    assert ab_commits._overrides({**a, "overrides": ""}, 3) == [{}, {}, {}]
+    for bad, msg in ((dict(a, overrides="update_epochs=2"), "1 entries for 2 commits"),
+                     (dict(a, overrides=";epochs=2"), "TrainConfig key"),
+                     (dict(a, what="env"), "only what=train")):
+        with pytest.raises(UserError, match=msg):
+            ab_commits._overrides(bad, 2)
