@@ -670,9 +670,9 @@ def test_config_errors(monkeypatch):
         EnvConfig(categories=("Banana",))
     with pytest.raises(ValueError, match="scenes"):
         ObjectNavEnv(EnvConfig(scenes="nowhere")).default_params()
-    import gtajax.world.kitchen_file as kf
+    import gtajax.env.splits as splits_lib
 
-    monkeypatch.setattr(kf, "builtin_kitchen_names", lambda split=None: [])
+    monkeypatch.setattr(splits_lib, "builtin_kitchen_names", lambda split=None: [])  # the split's own list
     with pytest.raises(ValueError, match="no kitchens"):
         ObjectNavEnv(EnvConfig(split="unseen_scenes")).default_params()
 
