@@ -479,6 +479,57 @@ def _materials(style: dict[str, str]) -> dict[str, Material]:
     return mats
 
 
+def _sink_parts(room: _Room, fp, y0: int, y1: int, basins) -> list[_Part]:
+    """A sink's body, hollowed where its basins are: solid up to the basins' floor, the rim above."""
+    inner = np.zeros_like(fp)
+    floor_top = y0
+    for b, bfp in basins:
+        if (bfp & fp).any():
+            inner |= bfp & fp
+            floor_top = max(floor_top, room.yspan(b["lo"][1], b["hi"][1])[0])
+    parts = [_Part("sink", y0, max(floor_top, y0 + 1) if inner.any() else y1, fp)]
+    if inner.any():
+        parts.append(_Part("sink", floor_top, y1, fp & ~inner))
+    return parts
+
+
+def _end_panels(fp):
+    """A shelving unit's side panels: the footprint's two end rows along its long axis."""
+    ii = np.nonzero(fp.any(axis=1))[0]
+    kk = np.nonzero(fp.any(axis=0))[0]
+    side = np.zeros_like(fp)
+    if (ii[-1] - ii[0]) >= (kk[-1] - kk[0]):  # long along x: panels at the x ends
+        side[ii[0], :] = fp[ii[0], :]
+        side[ii[-1], :] = fp[ii[-1], :]
+    else:
+        side[:, kk[0]] = fp[:, kk[0]]
+        side[:, kk[-1]] = fp[:, kk[-1]]
+    return side
+
+
+def _stove_parts(objs, room: _Room, basin_any, body: list, small: list) -> None:
+    """Stoves: a body under each group of burners (AI2-THOR has no Stove object), burners on top;
+    appended to ``body`` and ``small``."""
+    burners = [(o["lo"], o["hi"]) for o in objs if o["type"] == "StoveBurner"]
+    knobs = [(o["lo"], o["hi"]) for o in objs if o["type"] == "StoveKnob"]
+    for group in _groups(burners):
+        lo, hi = _bbox(group)
+        near = [k for k in knobs if _near((lo, hi), k, 0.25)]
+        blo, bhi = _bbox(group + near)
+        pad = 0.06
+        fp = room.footprint((blo[0] - pad, 0, blo[2] - pad), (bhi[0] + pad, 0, bhi[2] + pad))
+        if fp is None:
+            continue
+        by1 = room.yspan(lo[1], hi[1])[0]
+        if by1 > 0:
+            body.append(_Part("stove", 0, by1, fp & ~basin_any, receptacle=True))
+        for b in group:
+            bfp = room.footprint(b[0], b[1])
+            if bfp is not None:
+                y0, _ = room.yspan(b[0][1], b[1][1])
+                small.append(_Part("burner", y0, y0 + 1, bfp))
+
+
 def _parts(objs, room: _Room, style) -> list[_Part]:
     """Geometry of every kept object, in drawing order (later parts overwrite earlier ones)."""
     fill: list[_Part] = []
@@ -511,15 +562,7 @@ def _parts(objs, room: _Room, style) -> list[_Part]:
             if y0 > 0:
                 fill.append(_Part(style["cabinet"], 0, y0, slab))
         elif t == "Sink":
-            inner = np.zeros_like(fp)
-            floor_top = y0
-            for b, bfp in basins:
-                if (bfp & fp).any():
-                    inner |= bfp & fp
-                    floor_top = max(floor_top, room.yspan(b["lo"][1], b["hi"][1])[0])
-            body.append(_Part("sink", y0, max(floor_top, y0 + 1) if inner.any() else y1, fp))
-            if inner.any():
-                body.append(_Part("sink", floor_top, y1, fp & ~inner))
+            body.extend(_sink_parts(room, fp, y0, y1, basins))
         elif t in ("DiningTable", "SideTable"):
             mat = "table" if t == "DiningTable" else "table/dark"
             ty0 = max(y0, y1 - 1)
@@ -528,16 +571,7 @@ def _parts(objs, room: _Room, style) -> list[_Part]:
         elif t == "Shelf":
             tops.append(_Part("shelf", y0, y0 + 1, fp, receptacle=True))
         elif t == "ShelvingUnit":
-            ii = np.nonzero(fp.any(axis=1))[0]
-            kk = np.nonzero(fp.any(axis=0))[0]
-            side = np.zeros_like(fp)
-            if (ii[-1] - ii[0]) >= (kk[-1] - kk[0]):  # long along x: panels at the x ends
-                side[ii[0], :] = fp[ii[0], :]
-                side[ii[-1], :] = fp[ii[-1], :]
-            else:
-                side[:, kk[0]] = fp[:, kk[0]]
-                side[:, kk[-1]] = fp[:, kk[-1]]
-            body.append(_Part("shelf", y0, y1, side))
+            body.append(_Part("shelf", y0, y1, _end_panels(fp)))
             tops.append(_Part("shelf", max(y0, y1 - 1), y1, fp, receptacle=True))
         elif t in ("Stool", "Chair"):
             seat = y1 - 1 if t == "Stool" else y0 + max(1, int(round(0.45 / V)))
@@ -562,25 +596,7 @@ def _parts(objs, room: _Room, style) -> list[_Part]:
     for b, bfp in basins:
         y0, _ = room.yspan(b["lo"][1], b["hi"][1])
         tops.append(_Part("sink", y0, y0 + 1, bfp, receptacle=True))
-    # Stoves: a body under each group of burners (AI2-THOR has no Stove object), burners on top.
-    burners = [(o["lo"], o["hi"]) for o in objs if o["type"] == "StoveBurner"]
-    knobs = [(o["lo"], o["hi"]) for o in objs if o["type"] == "StoveKnob"]
-    for group in _groups(burners):
-        lo, hi = _bbox(group)
-        near = [k for k in knobs if _near((lo, hi), k, 0.25)]
-        blo, bhi = _bbox(group + near)
-        pad = 0.06
-        fp = room.footprint((blo[0] - pad, 0, blo[2] - pad), (bhi[0] + pad, 0, bhi[2] + pad))
-        if fp is None:
-            continue
-        by1 = room.yspan(lo[1], hi[1])[0]
-        if by1 > 0:
-            body.append(_Part("stove", 0, by1, fp & ~basin_any, receptacle=True))
-        for b in group:
-            bfp = room.footprint(b[0], b[1])
-            if bfp is not None:
-                y0, _ = room.yspan(b[0][1], b[1][1])
-                small.append(_Part("burner", y0, y0 + 1, bfp))
+    _stove_parts(objs, room, basin_any, body, small)
     for layer, group in enumerate((fill, body, tops, small)):
         for p in group:
             p.layer = layer
