@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import sys
+import typing
 
 
 class UserError(Exception):
@@ -15,30 +18,129 @@ def fail(message: str, code: int = 2):
     raise SystemExit(code)
 
 
-def parse_kv(argv: list[str], allowed: dict[str, object]) -> dict[str, object]:
-    """Parse ``key=value`` pairs against defaults (types follow the defaults)."""
-    out = dict(allowed)
+# ----------------------------------------------------------------------------- key=value
+# One dialect for every command: ``key=value`` arguments, typed by the command's spec (a
+# dataclass of fields with ``metadata["help"]``, or a dict of defaults), lists as ``a,b`` (the
+# brackets of ``[a,b]`` optional, items optionally quoted), values literal (no interpolation).
+def _type_name(t) -> str:
+    if typing.get_origin(t) in (list, tuple):
+        return f"list[{_type_name(typing.get_args(t)[0])}]"
+    return getattr(t, "__name__", str(t))
+
+
+def _spec(spec) -> list[tuple[str, object, object, str]]:
+    """``(key, type, default, help)`` of every key of a dataclass type or a dict of defaults."""
+    if dataclasses.is_dataclass(spec):
+        hints = typing.get_type_hints(spec)
+        rows = []
+        for f in dataclasses.fields(spec):
+            d = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            rows.append((f.name, hints[f.name], d, f.metadata.get("help", "")))
+        return rows
+    rows = []
+    for k, d in spec.items():
+        t = type(d)
+        if isinstance(d, (list, tuple)):
+            t = list[type(d[0]) if d else str]
+        rows.append((k, t, d, ""))
+    return rows
+
+
+def _scalar(key: str, raw: str, t):
+    """One scalar value of type ``t``; ``UserError`` naming the key and what is allowed."""
+    if t is str:
+        return raw
+    if t is bool:
+        low = raw.strip().lower()
+        if low in ("true", "1", "yes", "on"):
+            return True
+        if low in ("false", "0", "no", "off"):
+            return False
+        raise UserError(f"bad value {key}={raw!r}: not a boolean (true or false)")
+    try:
+        if t is int:
+            try:
+                return int(raw)
+            except ValueError:
+                v = float(raw)  # an integral float is that integer: total_steps=1e6
+                if math.isfinite(v) and v.is_integer():
+                    return int(v)
+                raise ValueError from None
+        if t is float:
+            v = float(raw)
+            if not math.isfinite(v) and raw.strip().lower() not in ("inf", "-inf", "+inf", "nan"):
+                raise ValueError  # 1e400: an overflow, not a number the user meant
+            return v
+    except ValueError:
+        raise UserError(f"bad value {key}={raw!r}: not {'an integer' if t is int else 'a number'}") from None
+    raise UserError(f"bad value {key}={raw!r}: a {_type_name(t)} key is not settable from the command line")
+
+
+def _unquote(s: str) -> str:
+    s = s.strip()
+    return s[1:-1] if len(s) >= 2 and s[0] == s[-1] and s[0] in "'\"" else s
+
+
+def parse_value(key: str, raw: str, t):
+    """The value ``raw`` (text of the command line) of a key of type ``t``: a scalar, or a list
+    written ``a,b`` or ``[a,b]`` (``[]`` or nothing: empty)."""
+    if typing.get_origin(t) not in (list, tuple):
+        return _scalar(key, raw, t)
+    body = raw.strip()
+    if body.startswith("[") != body.endswith("]") or body.count("[") > 1 or body.count("]") > 1:
+        raise UserError(f"bad value {key}={raw!r}: unbalanced brackets (a list is a,b or [a,b])")
+    body = body[1:-1] if body.startswith("[") else body
+    item = typing.get_args(t)[0]
+    return [_scalar(key, _unquote(x), item) for x in body.split(",")] if body.strip() else []
+
+
+def check_value(key: str, v, t, where: str = ""):
+    """A value read from a file (YAML already typed) against the key's type ``t``: the value,
+    ints accepted for floats and integral floats for ints, or ``UserError`` in one line."""
+    if typing.get_origin(t) in (list, tuple):
+        if not isinstance(v, (list, tuple)):
+            raise UserError(f"bad value {key}: {v!r}{where} is not a list")
+        return [check_value(key, x, typing.get_args(t)[0], where) for x in v]
+    ok = {bool: lambda x: isinstance(x, bool), str: lambda x: isinstance(x, str),
+          int: lambda x: isinstance(x, int) and not isinstance(x, bool)
+          or isinstance(x, float) and math.isfinite(x) and x.is_integer(),
+          float: lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)}.get(t)
+    if ok is None or not ok(v):
+        raise UserError(f"bad value {key}: {v!r}{where} is not a {_type_name(t)}")
+    return int(v) if t is int else float(v) if t is float else v
+
+
+def parse_args(argv: list[str], spec, refuse: dict[str, str] | None = None) -> dict[str, object]:
+    """``key=value`` arguments -> ``{key: value}`` of the keys given (typed by ``spec``, see
+    :func:`_spec`); ``refuse`` maps keys that no longer exist to the reason, given in the error."""
+    rows = {k: t for k, t, _, _ in _spec(spec)}
+    out: dict[str, object] = {}
     for arg in argv:
         if "=" not in arg:
-            raise UserError(f"argument {arg!r} is not key=value; keys: {', '.join(allowed)}")
-        k, v = arg.split("=", 1)
-        if k not in allowed:
-            raise UserError(f"unknown key {k!r}; allowed: {', '.join(allowed)}")
-        d = allowed[k]
-        try:
-            if isinstance(d, bool):
-                if v.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise ValueError
-                out[k] = v.lower() in ("true", "1", "yes")
-            elif isinstance(d, int):
-                out[k] = int(v)
-            elif isinstance(d, float):
-                out[k] = float(v)
-            else:
-                out[k] = v
-        except ValueError:
-            raise UserError(f"{k}={v!r} is not a valid {type(d).__name__}") from None
+            raise UserError(f"bad argument {arg!r}: expected key=value (keys: {', '.join(rows)}; see --help)")
+        k, raw = arg.split("=", 1)
+        if refuse and k in refuse:
+            raise UserError(f"bad argument {arg!r}: {k} is no longer a key ({refuse[k]})")
+        if k not in rows:
+            raise UserError(f"unknown key {k!r}; allowed: {', '.join(rows)} (see --help)")
+        out[k] = parse_value(k, raw, rows[k])
     return out
+
+
+def parse_kv(argv: list[str], allowed) -> dict[str, object]:
+    """``key=value`` arguments over a spec's defaults: every key, given or defaulted."""
+    return {**{k: d for k, _, d, _ in _spec(allowed)}, **parse_args(argv, allowed)}
+
+
+def keys_help(spec) -> str:
+    """The key table ``--help`` prints: name, type, default and meaning of every key."""
+    rows = _spec(spec)
+    w = max((len(r[0]) for r in rows), default=0)
+    lines = ["keys (key=value; lists as a,b):"]
+    for k, t, d, h in rows:
+        shown = ",".join(map(str, d)) if isinstance(d, (list, tuple)) else d
+        lines.append(f"  {k:<{w}}  {_type_name(t):<9} default {shown!r}" + (f"\n  {'':<{w}}  {h}" if h else ""))
+    return "\n".join(lines)
 
 
 def start_line(name: str, what: str = "") -> None:
@@ -47,17 +149,18 @@ def start_line(name: str, what: str = "") -> None:
     print(f"{name}: starting (pid {os.getpid()})" + (f": {what}" if what else ""), flush=True)
 
 
-def run_cli(doc: str, defaults: dict[str, object], argv: list[str] | None, body,
+def run_cli(doc: str, defaults, argv: list[str] | None, body,
             errors: tuple[type[BaseException], ...] = (), name: str = "", what: str = "") -> int:
-    """The ``main`` of every ``key=value`` command: ``-h``/``--help`` prints ``doc``; the arguments
-    are parsed against ``defaults`` and handed to ``body(args) -> int | None``; a ``UserError`` (or
+    """The ``main`` of every ``key=value`` command: ``-h``/``--help`` prints ``doc`` and the key
+    table (:func:`keys_help`); the arguments are parsed against ``defaults`` (a dataclass type
+    or a dict of defaults) and handed to ``body(args) -> int | None``; a ``UserError`` (or
     one of ``errors``, e.g. ``ValueError`` where bad values surface so) becomes one line on stderr
     and exit status 2, an ``OSError`` one line naming the file.  With ``name``, the
     :func:`start_line` (``what`` it does first) comes once the arguments parse.  Returns the exit
     status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(x in ("-h", "--help") for x in argv):
-        print(doc)
+        print(doc.rstrip() + "\n\n" + keys_help(defaults))
         return 0
     try:
         args = parse_kv(argv, defaults)

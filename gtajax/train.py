@@ -1,10 +1,11 @@
 """Train a GTA agent with PPO: ``python -m gtajax.train curriculum=semi25 key=value …``.
 
-Every key of :class:`gtajax.learn.trainer.TrainConfig` may be given as ``key=value`` (omegaconf
-dotlist; lists as ``kitchens=[kitchen_06]``); ``--help`` lists them with defaults and meanings.
+Every key of :class:`gtajax.learn.trainer.TrainConfig` may be given as ``key=value`` (the one
+dialect of every gtajax command, :mod:`gtajax.cli`; lists as ``kitchens=kitchen_06,kitchen_01``,
+brackets optional); ``--help`` lists them with defaults and meanings.
 
-Values are literal: ``out='/x/run_${x}'`` is that path (no OmegaConf interpolation), a ``str`` key
-takes the text as typed, and an ``int`` key takes an integral float (``total_steps=1e6``).
+Values are literal: ``out='/x/run_${x}'`` is that path (no interpolation), a ``str`` key takes the
+text as typed, and an ``int`` key takes an integral float (``total_steps=1e6``).
 
 Run folder (``out``, default ``runs/<curriculum>-s<seed>``):
 
@@ -60,12 +61,14 @@ import os
 import signal
 import sys
 import time
+import typing
 
 from gtajax import checkpoint as ckpt_lib
 from gtajax import progress  # start-up lines and progress bars (no JAX)
 from gtajax.atomic import atomic_write
 from gtajax.checkpoint import CHECKPOINT, CHECKPOINT_META, FORMAT  # noqa: F401 - re-exported
-from gtajax.cli import UserError, check_writable, reexec_with_hugepages  # one user-error type for every command
+from gtajax.cli import (UserError, check_value, check_writable, keys_help, parse_args,  # one dialect, one error type
+                        reexec_with_hugepages)
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -105,78 +108,15 @@ def _setup_process(argv) -> None:
 
 # ----------------------------------------------------------------------------- config
 def print_help(file=None) -> None:
-    file = sys.stdout if file is None else file
-    from gtajax.learn.trainer import CURRICULA, config_help
+    from gtajax.learn.trainer import CURRICULA, TrainConfig
 
+    file = sys.stdout if file is None else file
     print("usage: python -m gtajax.train curriculum=<name> [key=value ...]\n"
           "       python -m gtajax.train out=<run folder> resume=true   (continue a run with its config.yaml)\n",
           file=file)
     print("curricula: " + ", ".join(f"{k} ({m}, eta={e:g})" for k, (m, e) in CURRICULA.items()) + "\n",
           file=file)
-    rows = config_help()
-    w = max(len(r[0]) for r in rows)
-    for name, typ, default, help_ in rows:
-        d = json.dumps(default) if not isinstance(default, str) else repr(default)
-        print(f"  {name:<{w}}  {typ:<9} default {d}\n  {'':<{w}}  {help_}", file=file)
-
-
-def _escape(v):
-    """Strings taken literally by OmegaConf: ``${…}`` is text, not an interpolation (a path is a
-    path).  A run of k backslashes before ``${`` becomes 2k + 1 (OmegaConf's escaping)."""
-    import re
-
-    if isinstance(v, str):
-        return re.sub(r"(\\*)\$\{", lambda m: "\\" * (2 * len(m.group(1)) + 1) + "${", v)
-    if isinstance(v, (list, tuple)):
-        return [_escape(x) for x in v]
-    if isinstance(v, dict):
-        return {k: _escape(x) for k, x in v.items()}
-    return v
-
-
-def _type_hints():
-    import typing
-
-    from gtajax.learn.trainer import TrainConfig
-
-    try:
-        return typing.get_type_hints(TrainConfig)
-    except Exception:  # noqa: BLE001 - an unresolvable annotation: let OmegaConf judge every value
-        return {}
-
-
-def _parse_value(key: str, raw: str, hint):
-    """One ``key=value`` value by the key's type: ``str`` keys take the text as it is (``out=007``
-    stays ``'007'``), lists of strings keep their items as text, other values are YAML as in
-    OmegaConf, and an integral float for an ``int`` key is that integer (``total_steps=1e6``)."""
-    import typing
-
-    import yaml
-
-    try:
-        from omegaconf._yaml import get_yaml_loader
-        loader = get_yaml_loader()
-    except ImportError:  # another omegaconf layout
-        loader = yaml.SafeLoader
-    if hint is str:
-        return raw
-    args = typing.get_args(hint)
-    try:
-        if typing.get_origin(hint) in (list, tuple) and args and args[0] is str:
-            return yaml.load(raw, Loader=yaml.BaseLoader) if raw.strip() else raw
-        v = yaml.load(raw, Loader=loader) if raw.strip() else raw
-    except yaml.YAMLError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise UserError(f"bad value {key}={raw!r}: not a valid value ({first}); see --help") from None
-    if hint is int and isinstance(v, float) and math.isfinite(v) and v.is_integer():
-        v = int(v)
-    return v
-
-
-def _omegaconf_error(e, where="") -> UserError:
-    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    key = getattr(e, "full_key", None)
-    return UserError(f"bad configuration{where}{f' (key {key!r})' if key else ''}: {msg}; see --help")
+    print(keys_help(TrainConfig), file=file)
 
 
 # Keys whose default changed after runs were written without them: a run's config.yaml that
@@ -200,45 +140,35 @@ def _drop_removed_keys(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in REMOVED_KEYS}
 
 
-def config_from_dict(d: dict):
-    """A :class:`TrainConfig` from a plain dict (a run's ``config.yaml``): missing keys take their
-    defaults (:data:`LEGACY_DEFAULTS` for keys newer than the file), strings are literal;
-    OmegaConf errors propagate (``OmegaConfBaseException``)."""
-    from omegaconf import OmegaConf
-
+def _make_config(d: dict, where: str = ""):
+    """A :class:`TrainConfig` from typed values: each checked against its key's type (one line
+    naming the key otherwise), the rest defaulted."""
     from gtajax.learn.trainer import TrainConfig
 
+    hints = typing.get_type_hints(TrainConfig)
+    unknown = sorted(set(d) - set(hints))
+    if unknown:
+        raise UserError(f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{where}; "
+                        "see --help")
+    return TrainConfig(**{k: check_value(k, v, hints[k], where) for k, v in d.items()})
+
+
+def config_from_dict(d: dict, where: str = ""):
+    """A :class:`TrainConfig` from a plain dict (a run's ``config.yaml``): missing keys take their
+    defaults (:data:`LEGACY_DEFAULTS` for keys newer than the file), strings are literal; a value
+    of the wrong type is a ``UserError``."""
     d = _drop_removed_keys(d)
     d = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}, **d}
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.create(_escape(d))))
+    return _make_config(d, where)
 
 
 def parse_config(argv):
-    """dotlist -> TrainConfig (raises UserError with one line)."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
+    """``key=value`` arguments (:mod:`gtajax.cli`'s one dialect) -> TrainConfig (raises
+    UserError with one line)."""
     from gtajax.learn.trainer import TrainConfig
 
-    hints = _type_hints()
-    given: dict = {}
-    for a in argv:
-        if "=" not in a:
-            raise UserError(f"bad argument {a!r}: expected key=value (see --help)")
-        k, raw = a.split("=", 1)
-        if k in REMOVED_KEYS:
-            raise UserError(f"bad argument {a!r}: {k} is no longer a key ({REMOVED_WHY})")
-        parts = k.split(".")
-        node = given
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = _parse_value(k, raw, hints.get(k))
-    try:
-        base = OmegaConf.structured(TrainConfig)
-        merged = OmegaConf.merge(base, OmegaConf.create(_escape(given)))
-        cfg = OmegaConf.to_object(merged)
-    except OmegaConfBaseException as e:
-        raise _omegaconf_error(e) from None
+    given = parse_args(argv, TrainConfig, refuse=dict.fromkeys(REMOVED_KEYS, REMOVED_WHY))
+    cfg = _make_config(given)
     if not cfg.out:
         cfg.out = os.path.join("runs", f"{cfg.curriculum}-s{cfg.seed}")
     return cfg
@@ -274,8 +204,6 @@ def _norm(v):
 def resume_config(cfg, given: set[str]):
     import dataclasses
 
-    from omegaconf.errors import OmegaConfBaseException
-
     from gtajax.learn.trainer import TrainConfig, VOLATILE_KEYS
 
     out = cfg.out
@@ -296,10 +224,7 @@ def resume_config(cfg, given: set[str]):
     if unknown:
         raise UserError(f"resume=true but {source} has keys this gtajax does not know ({', '.join(unknown)}): "
                         "it was written by another version")
-    try:
-        run_cfg = config_from_dict(saved)
-    except OmegaConfBaseException as e:
-        raise _omegaconf_error(e, f" in {source}") from None
+    run_cfg = config_from_dict(saved, f" in {source}")
     skip = set(VOLATILE_KEYS) | set(PROCESS_KEYS)
     diffs = [f"{k}={_norm(getattr(cfg, k))!r} given, the run has {_norm(getattr(run_cfg, k))!r}"
              for k in sorted(given) if k in known and k not in skip
