@@ -322,21 +322,9 @@ def _host(tree, i=0):
 def _jitted():
     """Small jitted helpers (one compile each, not one per primitive as eager jax would)."""
     import jax
-    import jax.numpy as jnp
 
     from gtajax import uncertainty as unc
-    from gtajax.env import language
-    from gtajax.render.visibility import SUCCESS_DISTANCE
     from gtajax.world.placement import object_boxes, object_colours
-
-    def phi_update(phi, kind, visible, slots, cam, target_slot, alpha, beta):
-        psi = unc.decay(unc.distance(slots, cam), alpha, beta)
-        return unc.update(phi, kind, visible, psi, target_slot, visible[target_slot], jnp.ones(phi.shape, bool))
-
-    def sentence_index(asked_ok, in_view, target, colour, centre, cam, mask):
-        close = unc.distance(centre, cam) <= SUCCESS_DISTANCE  # as gtajax.env.core computes it
-        return language.feedback_sentence_index(asked_ok, True, in_view, target, colour, close,
-                                                language.position_cell(mask))
 
     def near(cams, centre, radius):
         return unc.distance(cams, centre[None]) <= radius
@@ -345,26 +333,17 @@ def _jitted():
         lo, hi = object_boxes(slots, placement)
         return lo, hi, (lo + hi) / 2, object_colours(placement)
 
-    return (jax.jit(phi_update, static_argnames=("alpha", "beta")), jax.jit(sentence_index), jax.jit(objects_of),
-            jax.jit(near))
+    return jax.jit(objects_of), jax.jit(near)
 
 
 def placed_objects(scene, placement):
     """NumPy (lo, hi, centres, rgb), each [7, 3], of a placement's object boxes in ``scene``."""
-    return tuple(np.asarray(x) for x in _jitted()[2](np.asarray(scene.slots, np.float32), placement))
-
-
-def _phi_update(*args):
-    return np.asarray(_jitted()[0](*args[:-2], alpha=args[-2], beta=args[-1]), np.float32)
-
-
-def _sentence_index(*args):
-    return int(_jitted()[1](*args))
+    return tuple(np.asarray(x) for x in _jitted()[0](np.asarray(scene.slots, np.float32), placement))
 
 
 def _near(cams, centre, radius):
     """Which cameras lie within ``radius`` of ``centre``: uncertainty.distance, the env's own test."""
-    return np.asarray(_jitted()[3](np.asarray(cams, np.float32), np.asarray(centre, np.float32), np.float32(radius)))
+    return np.asarray(_jitted()[1](np.asarray(cams, np.float32), np.asarray(centre, np.float32), np.float32(radius)))
 
 
 _NOOP = -1  # an action outside [0, num_actions): a no-op step inside jit (gtajax.env.core)
@@ -381,7 +360,8 @@ def start_episode(env, params, key):
 
     A blank state one step short of ``max_steps`` is stepped with a no-op action: the step
     truncates it and returns the fresh episode (drawn by ``_fresh`` as ``reset`` would) with its
-    frame's classes in ``info`` — so a replay compiles only ``step_batch``, not ``reset_batch``
+    frame's classes in ``info`` — so a replay compiles only ``step_batch_either`` (its steps keep
+    their terminal view with the same compile), not ``reset_batch``
     and a separate classes render (10–20 s saved on 2 cores).  With ``max_steps == 1`` it falls
     back to ``reset_batch`` and ``gtajax.render.frame.render``.
     """
@@ -398,59 +378,10 @@ def start_episode(env, params, key):
     shapes = jax.eval_shape(env.reset, key, params)[1]
     blank = jax.tree.map(lambda x: np.zeros((1, *x.shape), x.dtype), shapes)
     blank = blank._replace(t=np.full((1,), env.config.max_steps - 1, np.int32))
-    obs, state, _, done, info = env.step_batch(key[None], blank, jnp.full((1,), _NOOP, jnp.int32), params)
+    obs, state, _, done, info = env.step_batch_either(key[None], blank, jnp.full((1,), _NOOP, jnp.int32), params,
+                                                      True)
     assert bool(np.asarray(done)[0])
     return obs, state, np.asarray(info["classes"][0], np.uint8)
-
-
-def view_at(env, params, scene, state, cell: int, yaw: int, pitch: int):
-    """(rgb, depth, classes, target mask) of ``state``'s episode (host, unbatched) seen from another
-    pose, through a no-op step of a copy of the state moved there (or ``render`` if max_steps < 2,
-    whose mask is the pixel-centre classes only)."""
-    import jax
-    import jax.numpy as jnp
-
-    if env.config.max_steps < 2:
-        from gtajax.render.frame import render
-        from gtajax.world.objects import OBJECT_CLASS_IDS
-
-        f = render(scene, cell, yaw, pitch, state.placement)
-        return f.rgb, f.depth, f.classes.astype(np.uint8), f.classes == OBJECT_CLASS_IDS[int(state.target)]
-    moved = state._replace(cell=np.int32(cell), yaw=np.int32(yaw), pitch=np.int32(pitch), t=np.int32(0))
-    obs, _, _, _, info = env.step_batch(jax.random.PRNGKey(0)[None], _batched(moved), jnp.full((1,), _NOOP, jnp.int32),
-                                        params)
-    mask = (np.asarray(obs["pixels"][0]) >> 31).astype(bool)
-    return np.asarray(obs["rgb"][0]), np.asarray(obs["depth"][0]), np.asarray(info["classes"][0], np.uint8), mask
-
-
-def _final_frame(env, params, scene, prev: StepRecord, state, info):
-    """Frame, feedback and Φ after an episode's last action (the env has auto-reset already)."""
-    from gtajax.env import feedback as fb
-    from gtajax.env import language
-    from gtajax.render import camera
-
-    cfg = env.config
-    cell, yaw, pitch = int(info["cell"]), int(info["yaw"]), int(info["pitch"])
-    rgb, depth, classes, mask = view_at(env, params, scene, state, cell, yaw, pitch)
-    target = int(state.target)
-    asked_ok = bool(info["asked"]) and bool(state.teacher)
-    feedback = None
-    if cfg.feedback in fb.MASK_MODES:
-        feedback = (mask & asked_ok).astype(np.uint8)
-    elif cfg.feedback == "binary":
-        feedback = float(mask.any()) if asked_ok else -1.0
-    elif cfg.feedback == "language":
-        centre = placed_objects(scene, state.placement)[2][target]
-        idx = _sentence_index(np.bool_(asked_ok), np.bool_(mask.any()), np.int32(target),
-                              np.int32(state.placement.colour[target]), np.asarray(centre, np.float32),
-                              np.asarray(scene.cams[cell], np.float32), mask)
-        feedback = language.load_language_table().sentences[int(idx)]
-    # Φ: the env's update (docs/design.md §4) from the pose the action landed on, the env's action kind
-    kind = int(info["action_kind"])
-    pose = (cell * camera.NUM_YAWS + yaw) * camera.NUM_PITCHES + pitch
-    phi = _phi_update(prev.phi, np.int32(kind), scene.visible[pose], np.asarray(scene.slots, np.float32),
-                      scene.cams[cell], np.int32(state.placement.slot[target]), cfg.alpha, cfg.beta)
-    return rgb, depth, classes, feedback, np.asarray(phi, np.float32)
 
 
 def _feedback(env, obs) -> Any:
@@ -488,22 +419,19 @@ def run_episode(env, params, policy, key, rng: np.random.Generator) -> Iterator[
         k_act, k_env = jax.random.split(k_t)
         obs_batch = env.with_embeddings(obs, params) if getattr(policy, "wants_obs_batch", False) else None
         a = policy.act(PolicyInput(t, rng, k_act, h_obs, obs_batch, h_state))
-        obs, state, _, done, info = env.step_batch(k_env[None], state, jnp.asarray([a], jnp.int32), params)
+        # no auto-reset: a finished episode's observation is its terminal view, from the env itself
+        obs, state, _, done, info = env.step_batch_either(k_env[None], state, jnp.asarray([a], jnp.int32), params,
+                                                          False)
         t += 1
-        h_info = _host(info)
+        h_obs, h_state, h_info = _host(obs), _host(state), _host(info)
         h_info["action"] = a
-        if bool(np.asarray(done)[0]):
-            rgb, depth, classes, feedback, phi = _final_frame(env, params, scene, rec, h_state, h_info)
-            yield StepRecord(t, a, rgb, depth, classes, feedback, phi, float(h_info["lambda_after"]),
-                             int(h_info["cell"]), int(h_info["yaw"]), int(h_info["pitch"]), bool(h_info["moved"]),
-                             h_info, h_info["episode"], None)
-            return
-        h_obs, h_state = _host(obs), _host(state)
-        rec = StepRecord(t, a, h_obs["rgb"], h_obs["depth"], np.asarray(h_info["classes"], np.uint8),
+        ended = bool(np.asarray(done)[0])
+        yield StepRecord(t, a, h_obs["rgb"], h_obs["depth"], np.asarray(h_info["classes"], np.uint8),
                          _feedback(env, h_obs), h_state.phi[:n].astype(np.float32), float(h_info["lambda_after"]),
-                         int(h_state.cell), int(h_state.yaw), int(h_state.pitch), bool(h_info["moved"]), h_info, None,
-                         h_state)
-        yield rec
+                         int(h_state.cell), int(h_state.yaw), int(h_state.pitch), bool(h_info["moved"]), h_info,
+                         h_info["episode"] if ended else None, None if ended else h_state)
+        if ended:
+            return
 
 
 # =============================================================================================

@@ -360,6 +360,38 @@ def test_stop_and_step_limit_end_episodes(seg, env_params, env_scenes, reset_big
     assert st.t[3] == 11 and st.t[4] == T - 1 and st.cell[3] == offsets[1] + 3
 
 
+def test_step_batch_either_resets_or_keeps_the_terminal_view(seg, env_params, env_scenes, reset_big, offsets):
+    """``step_batch_either(..., True)`` is ``step_batch`` (auto-reset) leaf for leaf; with
+    ``False`` it is the step without reset: where an episode ended, the terminal state and the
+    view from it (the frame a no-op step from that state shows), elsewhere the same as auto-reset."""
+    n_slots = np.asarray(env_params.bank.num_slots)
+    base = dict(kitchen=1, cell=3, yaw=0, pitch=1, slot=np.arange(7) + 2, colour=np.zeros(7, np.int64), target=APPLE)
+    T = seg.config.max_steps
+    state = jax.tree.map(jnp.asarray, build_states(reset_big, [dict(base, t=5), dict(base, t=T - 1), dict(base, t=3)],
+                                                   offsets, n_slots, seg.num_actions))
+    acts = jnp.asarray(actions_for(B_BIG, [[STOP], [ROTATE_RIGHT], [ASK]])[0], jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(7), B_BIG)
+    auto = jax.device_get(seg.step_batch(keys, state, acts, env_params))
+    same = jax.device_get(seg.step_batch_either(keys, state, acts, env_params, True))
+    for a, b in zip(jax.tree.leaves(auto), jax.tree.leaves(same)):
+        np.testing.assert_array_equal(a, b)
+    obs, st, r, d, info = jax.device_get(seg.step_batch_either(keys, state, acts, env_params, False))
+    np.testing.assert_array_equal(r, auto[2])
+    np.testing.assert_array_equal(d, auto[3])
+    assert d[0] and d[1] and not d[2:].any()
+    for i in (0, 1):  # the terminal pose, not a fresh episode's start
+        assert st.t[i] == (6 if i == 0 else T) and st.cell[i] == offsets[1] + 3
+        assert st.yaw[i] == (0 if i == 0 else 1)
+    live = ~d
+    np.testing.assert_array_equal(obs["pixels"][live], auto[0]["pixels"][live])
+    # the terminal view is what the terminal state shows: a no-op (invalid action) step from it
+    assert not (obs["pixels"][:2] == auto[0]["pixels"][:2]).all()  # (and not the fresh episode's)
+    noop = jax.device_get(seg.step_batch_either(keys, jax.tree.map(jnp.asarray, st), jnp.full((B_BIG,), -1, jnp.int32),
+                                                env_params, False))  # (env 1 would truncate again: no reset)
+    np.testing.assert_array_equal(obs["pixels"][:2], noop[0]["pixels"][:2])
+    np.testing.assert_array_equal(obs["rgb"][:2], noop[0]["rgb"][:2])
+
+
 def _reset_frequencies(seg, params, reset_big, n_steps, seed):
     """Stop every env every step: each step auto-resets all of them."""
     st = jax.tree.map(jnp.asarray, reset_big)

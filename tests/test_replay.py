@@ -148,7 +148,7 @@ def _replay_env(env, key, actions):
     states, infos = [state], []
     for t, a in enumerate(actions):
         k_env = jax.random.split(jax.random.fold_in(k_steps, t))[1]
-        obs, state, _, done, info = env.step_batch(k_env[None], state, jnp.asarray([a], jnp.int32), params)
+        obs, state, _, done, info = env.step_batch_either(k_env[None], state, jnp.asarray([a], jnp.int32), params, False)
         states.append(state)
         infos.append(info)
     return states, infos

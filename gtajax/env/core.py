@@ -194,7 +194,7 @@ def _success(a, state: EnvState, b: Bank):
 
 def _ask_kinds(a, state: EnvState) -> Asks:
     asked = a == ASK
-    return Asks(asked=asked, asked_ok=asked & state.teacher)
+    return Asks(asked=asked, asked_ok=fb.answered(asked, state.teacher))
 
 
 def _uncertainty_step(cfg: EnvConfig, a, asked_ok, state: EnvState, cell, pose, b: Bank) -> UncertaintyStep:
@@ -406,9 +406,9 @@ class ObjectNavEnv:
                 # the policy reads the mask from the pixels' target bit: the teacher's noisy mask
                 # replaces it there (success and in-view tests used the clean bit before this)
                 obs["pixels"] = (px & jnp.uint32(0x7FFFFFFF)) | (m.astype(jnp.uint32) << 31)
-            obs["mask"] = (m & asked_ok).astype(jnp.float32)
+            obs["mask"] = fb.mask_feedback(m, asked_ok)
         elif cfg.feedback == "binary":
-            obs["feedback"] = jnp.where(asked_ok, in_view.astype(jnp.float32), -1.0)
+            obs["feedback"] = fb.binary_feedback(asked_ok, in_view)
         elif cfg.feedback == "language":
             cam = params.bank.cams[state.cell]
             centre = object_centres(params.bank.slots[state.kitchen], state.placement)[state.target]
@@ -465,14 +465,16 @@ class ObjectNavEnv:
             target=state.target, teacher=state.teacher, t=t, prev_action=jnp.where(invalid, state.prev_action, a),
             phi=lam.phi, lambda0=state.lambda0, target_visible=state.target_visible, stats=stats,
         )
-        if autoreset:
-            # optimistic auto-reset: draw a fresh episode, keep it where done, render once
-            fresh = self._fresh(u_reset, params)
-            new_state = jax.tree.map(lambda f, c: jnp.where(done, f, c), fresh, cont)
-            shown = asks.asked_ok & ~done
-        else:
-            # no reset (gymnasium / brax adapters): the terminal state and its own view
+        if autoreset is False:
+            # no reset (gymnasium / brax adapters, the evaluator): the terminal state and its own view
             new_state, shown = cont, asks.asked_ok
+        else:
+            # optimistic auto-reset: draw a fresh episode, keep it where done, render once;
+            # a traced ``autoreset`` (step_batch_either) chooses per call, in one compile
+            reset = done if autoreset is True else done & autoreset
+            fresh = self._fresh(u_reset, params)
+            new_state = jax.tree.map(lambda f, c: jnp.where(reset, f, c), fresh, cont)
+            shown = asks.asked_ok & ~reset
         obs, new_state, seen = self._view(k_obs, new_state, params, shown)
         info.update(seen)
         return obs, new_state, reward, done, info
@@ -501,3 +503,10 @@ class ObjectNavEnv:
     @functools.cached_property
     def step_batch(self):
         return jax.jit(jax.vmap(self.step, in_axes=(0, 0, 0, None)))
+
+    @functools.cached_property
+    def step_batch_either(self):
+        """``step_batch`` with ``autoreset`` a traced bool (the 5th argument): one compile that
+        starts episodes (``True``) and keeps a finished one's terminal observation (``False``),
+        as the replay tool needs."""
+        return jax.jit(jax.vmap(self.step, in_axes=(0, 0, 0, None, None)))

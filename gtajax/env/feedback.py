@@ -34,6 +34,23 @@ def check_mode(mode: str) -> str:
     return mode
 
 
+def answered(asked, teacher_present):
+    """The teacher answers this step's Ask (paper §III-B): the action was Ask and a teacher is
+    present. The env computes it from the action; the agent from the next observation's previous
+    action (the same value: an episode's first observation has no previous action)."""
+    return asked & teacher_present
+
+
+def mask_feedback(target_mask, asked_ok):
+    """Segmentation feedback: the target's mask where the teacher answered, zeros otherwise."""
+    return (target_mask & asked_ok).astype(jnp.float32)
+
+
+def binary_feedback(asked_ok, in_view):
+    """Binary feedback: 1 / 0 (target in view or not) where the teacher answered, −1 otherwise."""
+    return jnp.where(asked_ok, in_view.astype(jnp.float32), -1.0)
+
+
 def boundary_steps(resolution: int) -> int:
     """Largest |k| at this resolution (at least 1 so the noise always exists)."""
     return max(1, int(round(NOISE_BOUNDARY_PX * resolution / PAPER_RESOLUTION)))

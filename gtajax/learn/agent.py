@@ -17,8 +17,8 @@ key                     dtype [T, B…]   meaning
                                         them (the encoder is frozen, so they are exact)
 ======================  ==============  =======================================================
 
-The segmentation feedback mask is *derived*, not stored: the env returns
-``mask = target_bit & asked_ok`` where ``asked_ok`` = the previous action was Ask, the teacher
+The segmentation feedback mask is *derived*, not stored, by the feedback's own functions
+(:mod:`gtajax.env.feedback`): the env returns ``mask = target_bit & asked_ok`` where ``asked_ok`` = the previous action was Ask, the teacher
 is present and the episode did not just reset — and at a reset ``prev_action`` is "none", so
 ``mask == target_bit & (prev_action == Ask) & teacher_present`` exactly (checked by the tests).
 Binary feedback is likewise ``where(prev_action == Ask & teacher, any(target_bit), -1)``.
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from gtajax.env import feedback as fb
 from gtajax.env import language
 from gtajax.env.core import ASK
 from gtajax.learn.policy import PolicyConfig, apply_policy, percept
@@ -58,13 +59,13 @@ def policy_obs(cobs: dict, embeddings, pcfg: PolicyConfig) -> dict:
            "target_rows": embeddings[language.target_sentence_index(jnp.arange(NUM_CATEGORIES))],
            "teacher_present": cobs["teacher_present"].astype(F32),
            "prev_action": cobs["prev_action"], "pixels": px}
-    asked_ok = (cobs["prev_action"] == ASK) & cobs["teacher_present"]
+    asked_ok = fb.answered(cobs["prev_action"] == ASK, cobs["teacher_present"])
     if pcfg.use_mask:
         obs["mask_gate"] = asked_ok
     if pcfg.use_feedback_scalar:
         bit = packed.unpack_mask(px)  # [..., H, W]
         pix_axes = tuple(range(asked_ok.ndim, bit.ndim))
-        obs["feedback_scalar"] = jnp.where(asked_ok, jnp.any(bit, axis=pix_axes).astype(F32), -1.0)
+        obs["feedback_scalar"] = fb.binary_feedback(asked_ok, jnp.any(bit, axis=pix_axes))
     if pcfg.use_feedback_embedding:
         obs["feedback_embedding"] = embeddings[cobs["feedback_index"]]
     if "percept" in cobs:  # the frozen encoder's features, computed once in the rollout
