@@ -52,23 +52,25 @@ def load_run(run_dir: str):
     """-> (TrainConfig, policy params (host arrays), PolicyConfig, EnvConfig of training)."""
     import yaml
 
-    from gtajax import train as train_cli
+    from gtajax import checkpoint as ckpt_lib
     from gtajax.learn import trainer as T
+    from gtajax.learn.config import config_from_dict
+    from gtajax.run_folder import CONFIG
 
     if not run_dir or not os.path.isdir(run_dir):
         raise UserError(f"run folder {run_dir!r} does not exist")
-    cfg_path = os.path.join(run_dir, train_cli.CONFIG)
-    if not os.path.exists(os.path.join(run_dir, train_cli.CHECKPOINT)):
-        raise UserError(f"run folder {run_dir!r} has no checkpoint ({train_cli.CHECKPOINT} missing)")
+    cfg_path = os.path.join(run_dir, CONFIG)
+    if not os.path.exists(os.path.join(run_dir, ckpt_lib.CHECKPOINT)):
+        raise UserError(f"run folder {run_dir!r} has no checkpoint ({ckpt_lib.CHECKPOINT} missing)")
     try:
         with open(cfg_path) as f:
             saved = yaml.safe_load(f)
-        cfg = train_cli.config_from_dict(saved)  # strings literal: a path with ${ in it is a path
+        cfg = config_from_dict(saved)  # strings literal: a path with ${ in it is a path
     except UserError as e:  # a run this gtajax cannot read (its removed CNN encoder)
         raise UserError(f"{cfg_path}: {e}") from None
     except Exception as e:  # noqa: BLE001 - any unreadable config is the user's folder's problem
         raise UserError(f"unreadable run config {cfg_path}: {type(e).__name__}") from None
-    arrays, meta = train_cli.load_checkpoint(run_dir)
+    arrays, meta = ckpt_lib.load_checkpoint(run_dir)
     ecfg = T.env_config(cfg)
     pcfg = T.policy_config(cfg, ecfg)
     import jax

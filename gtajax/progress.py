@@ -16,13 +16,30 @@ interruption or a divergence).
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import threading
 import time
 from contextlib import contextmanager
 
-_STATE = {"mode": "auto"}
+_STATE = {"mode": "auto", "phase": "setup"}
 MODES = ("auto", "bar", "lines", "off")
+# a command's phases, named by a Ctrl-C in them
+PHASES = {"setup": "start-up", "build": "the kitchen build", "compile": "compilation", "training": "training"}
+
+
+def enter_phase(name: str) -> None:
+    """Enter a phase of the command (:data:`PHASES`; a Ctrl-C there names it).
+    ``GTAJAX_DEBUG_SIGINT_AT_PHASE=<name>`` makes the process send itself SIGINT as the phase
+    begins (deterministic tests)."""
+    _STATE["phase"] = name
+    if os.environ.get("GTAJAX_DEBUG_SIGINT_AT_PHASE") == name:
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def current_phase() -> str:
+    return _STATE["phase"]
 
 
 def configure(quiet: bool = False, enabled: bool = True) -> str:

@@ -200,7 +200,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
     import jax.numpy as jnp
 
     from gtajax.env.core import ASK
-    from gtajax.learn import trainer as T
+    from gtajax.learn import agent
     from gtajax.learn.distributions import log_prob
     from gtajax.learn.policy import apply_policy, apply_policy_seq, percept
 
@@ -217,7 +217,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
         # reset[t] = done[t-1]; and an episode start is where prev_action is "none"
         assert np.array_equal(reset[1:], done[:-1].astype(np.float32))
         assert np.array_equal(reset == 1, np.asarray(obs["prev_action"]) == tr.env.num_actions)
-        pobs = T.policy_obs(obs, emb, pcfg)
+        pobs = agent.policy_obs(obs, emb, pcfg)
         params = state.params  # rollout does not change the params
         logits_seq, values_seq, _ = apply_policy_seq(params, pcfg, pobs, traj["hidden0"], traj["reset"])
         np.testing.assert_allclose(np.asarray(log_prob(logits_seq, traj["action"])), np.asarray(traj["logp"]),
@@ -249,7 +249,7 @@ def test_rollout_gru_reset_and_derived_feedback(tiny_trainer):
                                    rtol=1e-6, atol=1e-6)
         # binary feedback (any target pixel in view where the Ask was answered)
         bcfg = dataclasses.replace(pcfg, use_feedback_scalar=True)
-        fb = T.policy_obs(obs, emb, bcfg)["feedback_scalar"]
+        fb = agent.policy_obs(obs, emb, bcfg)["feedback_scalar"]
         assert fb.shape == reset.shape
         np.testing.assert_array_equal(np.asarray(fb), np.where(asked, bit.any(axis=(-2, -1)), -1.0))
         assert pcfg.stop_gate
@@ -262,7 +262,7 @@ def test_derived_mask_matches_env_obs(tiny_trainer):
     import jax.numpy as jnp
 
     from gtajax.env.core import ASK
-    from gtajax.learn import trainer as T
+    from gtajax.learn import agent
 
     tr = tiny_trainer
     env, p = tr.env, tr.env_params
@@ -275,7 +275,7 @@ def test_derived_mask_matches_env_obs(tiny_trainer):
         # mostly Ask and turning, so masks appear
         a = jnp.where(jax.random.uniform(ka, (B,)) < 0.5, ASK, jax.random.randint(ka, (B,), 0, 7))
         obs, st, _, _, _ = env.step_batch(jax.random.split(ks, B), st, a, p)
-        po = T.policy_obs(T.compact_obs(obs, "segmentation"), p.embeddings, tr.policy_cfg)
+        po = agent.policy_obs(agent.compact_obs(obs, "segmentation"), p.embeddings, tr.policy_cfg)
         derived = ((np.asarray(po["pixels"]) >> 31) == 1) & np.asarray(po["mask_gate"])[:, None, None]
         np.testing.assert_array_equal(derived, np.asarray(obs["mask"]) > 0)
         asked_nonzero += int(np.asarray(obs["mask"]).sum() > 0)
@@ -771,7 +771,7 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     without perception: older than the frozen encoder)."""
     from gtajax.cli import UserError
     from gtajax.learn.trainer import TrainConfig
-    from gtajax.train import LEGACY_DEFAULTS, config_from_dict
+    from gtajax.learn.config import LEGACY_DEFAULTS, config_from_dict
 
     new = TrainConfig()
     assert new.target_presence and new.stop_gate and new.stop_aux_coef > 0 and not hasattr(new, "perception")

@@ -1,10 +1,11 @@
-"""Training configuration and the sharded PPO trainer (docs/design.md §6), PureJaxRL style.
+"""The sharded PPO trainer (docs/design.md §6), PureJaxRL style.
 
-``TrainConfig`` names, defaults and documents every hyperparameter. ``make_train(cfg)`` builds a
-:class:`Trainer` whose ``update(state, env_params)`` is ONE compiled function: the PPO update of
+:class:`gtajax.learn.config.TrainConfig` names, defaults and documents every hyperparameter.
+``make_train(cfg)`` builds a :class:`Trainer` whose ``update(state, env_params)`` is ONE compiled
+function: the PPO update of
 :mod:`gtajax.learn.ppo` (a rollout of ``num_steps`` over ``num_envs`` envs that auto-reset inside
 ``jit``; GAE; ``update_epochs`` epochs over ``num_minibatches`` minibatches of whole env
-sequences), wrapped in ``jax.shard_map`` over the devices. The host loop (:mod:`gtajax.train`)
+sequences), wrapped in ``jax.shard_map`` over the devices. The host loop (:mod:`gtajax.learn.loop`)
 only logs, checkpoints and draws the progress bar.
 
 Devices: the env batch is split over a 1-D mesh of ``jax.devices()`` with ``jax.shard_map``;
@@ -17,9 +18,8 @@ rounding).
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -33,143 +33,12 @@ from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.learn import perception as perception_lib
 from gtajax.learn import ppo
 from gtajax.learn.adam import adam_init, linear_schedule
+from gtajax.learn.config import CURRICULA, ConfigError, TrainConfig, check_config  # noqa: F401 - trainer.check_config
 from gtajax.learn.policy import PolicyConfig, init_policy, initial_hidden
-from gtajax.learn.agent import compact_obs, policy_obs  # noqa: F401 - kept importable as trainer.*
+from gtajax.learn.agent import compact_obs
 from gtajax.learn.ppo import AXIS, PPOLossConfig, TrainState
 
 F32 = jnp.float32
-
-# curriculum -> (feedback mode, η)   (paper §IV; docs/design.md §3)
-CURRICULA: dict[str, tuple[str, float]] = {
-    "baseline": ("none", 0.0),
-    "feedback": ("segmentation", 1.0),
-    "semi25": ("segmentation", 0.25),
-    "semi75": ("segmentation", 0.75),
-    "binary": ("binary", 1.0),
-    "language": ("language", 1.0),
-}
-
-
-class ConfigError(ValueError):
-    """A user's mistake in the training configuration (one line, no traceback)."""
-
-
-def _f(default, help: str, **kw):  # noqa: A002 - CleanRL-style field help
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help}, **kw)
-    return field(default=default, metadata={"help": help}, **kw)
-
-
-@dataclass
-class TrainConfig:
-    """Every hyperparameter of ``python -m gtajax.train`` (CleanRL style: named, defaulted,
-    documented; ``--help`` prints these)."""
-
-    curriculum: str = _f("semi25", "baseline | feedback | semi25 | semi75 | binary | language "
-                                   "(feedback mode and teacher probability η)")
-    seed: int = _f(0, "PRNG seed (params, env, actions, minibatches)")
-    total_steps: int = _f(10_000_000, "environment steps to train for (rounded down to whole updates)")
-    num_envs: int = _f(512, "parallel environments (split over the devices)")
-    num_steps: int = _f(32, "rollout length per update (steps per env); BPTT length")
-    num_minibatches: int = _f(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
-    update_epochs: int = _f(4, "PPO epochs per update")
-    lr: float = _f(1e-3, "Adam learning rate (initial; paper 3e-4 with ~8x more gradient steps)")
-    anneal_lr: bool = _f(True, "decay the learning rate linearly to 0 over the run")
-    adam_eps: float = _f(1e-5, "Adam epsilon")
-    gamma: float = _f(0.99, "discount factor")
-    gae_lambda: float = _f(0.95, "GAE lambda")
-    clip_eps: float = _f(0.1, "PPO ratio clip")
-    clip_vloss: bool = _f(True, "clip the value loss (value change clipped by clip_eps)")
-    vf_coef: float = _f(0.5, "value-loss coefficient")
-    ent_coef: float = _f(0.01, "entropy-bonus coefficient")
-    max_grad_norm: float = _f(0.5, "global gradient-norm clip")
-    norm_adv: bool = _f(True, "normalise advantages per minibatch")
-    resolution: int = _f(32, "image side in pixels (16 and 32 have a shipped frozen encoder; a multiple of 8)")
-    split: str = _f("both_seen", "training split: both_seen | unseen_scenes | unseen_objects | both_unseen")
-    scenes: str = _f("builtin", "kitchen set: builtin | thor:<folder>")
-    kitchens: list[str] = _f([], "override the split's kitchen list (names or paths)")
-    categories: list[str] = _f([], "override the split's target categories (e.g. [Apple])")
-    max_episode_steps: int = _f(500, "episode length limit")
-    success_reward: float = _f(10.0, "reward for a successful Stop (paper: +10)")
-    step_penalty: float = _f(0.01, "penalty every step (paper: 0.01)")
-    reward_shaping: float = _f(0.0, "weight of the reward for reducing the geodesic distance to the goal "
-                                    "(AllenAct ObjectNav's shaping_weight; 0 = the paper's reward)")
-    encoder_dense: int = _f(0, "dense layer after the merged frozen features (0 = none: flatten)")
-    target_proj: int = _f(32, "target-embedding projection size")
-    feedback_proj: int = _f(32, "language-feedback-embedding projection size")
-    gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
-    backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
-    stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
-    perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
-    perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
-    target_presence: bool = _f(True, "also read the frozen encoder's object-presence head at the "
-                                     "target's category (an 8x8 map into the merge, its maximum into the GRU)")
-    stop_aux_coef: float = _f(0.5, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
-                                   "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
-    stop_gate: bool = _f(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
-                                "* its logit), else a policy action over the others; PPO cannot learn to give up "
-                                "by stopping (needs stop_aux_coef > 0)")
-    stop_sharpness: float = _f(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
-    resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
-    quiet: bool = _f(False, "plain log lines instead of the progress bar")
-    checkpoint_every: int = _f(50, "checkpoint every N updates (and always at the end)")
-    log_every: int = _f(1, "write a metrics.jsonl line every N updates")
-    cpu_devices: int = _f(0, "CPU only: split the host into N XLA devices "
-                             "(0 = one per core, 1 = off); takes effect at process start")
-    distributed: bool = _f(False, "multi-host: call jax.distributed.initialize() first (the coordinator comes "
-                                  "from the cluster environment, or from the three keys below)")
-    coordinator: str = _f("", "multi-host: coordinator address host:port (with distributed=true)")
-    num_processes: int = _f(0, "multi-host: number of processes (0 = from the cluster environment)")
-    process_id: int = _f(-1, "multi-host: this process's index (-1 = from the cluster environment)")
-
-
-# keys that may differ between a run and its resumption (they do not change the numbers)
-VOLATILE_KEYS = ("resume", "quiet", "checkpoint_every", "out", "cpu_devices", "distributed", "coordinator",
-                 "num_processes", "process_id")
-
-
-def config_help() -> list[tuple[str, str, Any, str]]:
-    """``(name, type, default, help)`` of every key."""
-    rows = []
-    defaults = TrainConfig()
-    for f in dataclasses.fields(TrainConfig):
-        t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-        rows.append((f.name, t, getattr(defaults, f.name), f.metadata.get("help", "")))
-    return rows
-
-
-def check_config(cfg: TrainConfig, num_devices: int) -> None:
-    """Raise :class:`ConfigError` with one line for a bad value."""
-    if cfg.curriculum not in CURRICULA:
-        raise ConfigError(f"unknown curriculum {cfg.curriculum!r}; allowed: {', '.join(CURRICULA)}")
-    for name in ("total_steps", "num_envs", "num_steps", "num_minibatches", "update_epochs",
-                 "checkpoint_every", "log_every", "gru_size", "max_episode_steps"):
-        v = getattr(cfg, name)
-        if not isinstance(v, int) or v <= 0:
-            raise ConfigError(f"{name} must be a positive integer, got {v!r}")
-    if cfg.cpu_devices < 0:
-        raise ConfigError(f"cpu_devices must be >= 0, got {cfg.cpu_devices}")
-    for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps"):
-        if not getattr(cfg, name) > 0:
-            raise ConfigError(f"{name} must be positive, got {getattr(cfg, name)!r}")
-    if not (0 < cfg.gamma <= 1 and 0 <= cfg.gae_lambda <= 1):
-        raise ConfigError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {cfg.gamma}, {cfg.gae_lambda}")
-    if cfg.num_envs % num_devices:
-        raise ConfigError(f"num_envs={cfg.num_envs} is not divisible by the device count {num_devices}")
-    local = cfg.num_envs // num_devices
-    if local % cfg.num_minibatches:
-        raise ConfigError(f"num_envs per device ({local}) is not divisible by num_minibatches="
-                          f"{cfg.num_minibatches}")
-    if cfg.num_envs * cfg.num_steps > cfg.total_steps:
-        raise ConfigError(f"total_steps={cfg.total_steps} is less than one update "
-                          f"(num_envs*num_steps = {cfg.num_envs * cfg.num_steps})")
-    if cfg.stop_gate and not cfg.stop_aux_coef > 0:
-        raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
-                          "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if any(int(x) <= 0 for x in cfg.backbone):
-        raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
-
 
 def env_config(cfg: TrainConfig) -> EnvConfig:
     mode, eta = CURRICULA[cfg.curriculum]
