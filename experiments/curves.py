@@ -4,22 +4,38 @@ Reads each run's ``metrics.jsonl`` (a run folder, or a ``.jsonl`` file directly)
 few env-step marks, the success rate, mean episode length and policy entropy over the logged
 updates around that mark (a window of ``window`` updates, to smooth the per-update noise), as a
 Markdown table; ``out=curves.md`` also writes it. (For the full curves in the rerun viewer:
-``python -m gtajax.replay metrics=<run> out=curves.rrd``.)
+``python -m gtajax.replay metrics=<run> out=curves.rrd``.) Marks past a run's end are left blank.
 
-Keys: ``runs`` (comma-separated folders or .jsonl files; ``name=path`` to label one),
-``marks`` (comma-separated env steps, default 0.5M,1M,2M,5M,10M — marks past a run's end are
-left blank), ``window`` (updates averaged per mark, default 5), ``out`` (Markdown file).
+    python -m experiments.curves runs=semi25=runs/semi25-s0,runs/baseline-s0 marks=1e6,5e6 out=curves.md
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
 
 from gtajax.cli import UserError, git_commit, run_cli
 
-DEFAULTS = {"runs": "", "marks": "500000,1000000,2000000,5000000,10000000", "window": 5, "out": ""}
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class CurvesArgs:
+    """The keys of ``python -m experiments.curves`` (``--help`` prints them)."""
+
+    runs: list[str] = _f([], "run folders or metrics .jsonl files (required); name=path labels one")
+    marks: list[int] = _f([500_000, 1_000_000, 2_000_000, 5_000_000, 10_000_000],
+                          "env steps at which to read the curves (e.g. 5e5,1e6)")
+    window: int = _f(5, "logged updates averaged per mark")
+    out: str = _f("", "also write the table to this Markdown file")
+
+
 COLUMNS = (("sr", "SR", 3), ("mean_length", "length", 1), ("entropy", "entropy", 2))
 
 
@@ -75,17 +91,14 @@ def table(runs: list[tuple[str, list[dict]]], marks: list[int], window: int) -> 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv))  # no start line: it prints its table at once
+    return run_cli(__doc__, CurvesArgs, argv, lambda a: _run(a, argv))  # no start line: it prints its table at once
 
 
 def _run(a: dict, argv: list[str]) -> int:
-    specs = [s for s in str(a["runs"]).split(",") if s]
+    specs = [s for s in a["runs"] if s]
     if not specs:
         raise UserError("runs= is required: comma-separated run folders or metrics .jsonl files")
-    try:
-        marks = [int(float(m)) for m in str(a["marks"]).split(",") if m]
-    except ValueError:
-        raise UserError(f"marks={a['marks']!r}: expected comma-separated step counts") from None
+    marks = a["marks"]
     if int(a["window"]) < 1:
         raise UserError(f"window={a['window']!r}: must be a positive integer")
     runs = []

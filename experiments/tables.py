@@ -8,13 +8,11 @@ It resumes where it stopped: a finished run (its checkpoint says ``finished``) i
 unfinished one continues with ``resume=true``, an evaluation whose ``eval.json`` matches the
 requested settings is reused.  So the full set can be completed over several invocations.
 
-Keys: ``table`` (1, 2, 3, 4 or all), ``seeds`` (default 3), ``total_steps`` (default 10M),
-``episodes`` (per kitchen and object, default 100), ``runs`` (folder of the runs, default
-``experiments/runs``), ``results`` (default ``experiments/results``), ``train_args`` (extra
-``key=value`` pairs for training, space separated), ``only_report`` (write the tables from what
-exists, train nothing).  A table with nothing in it (no run, no archived report for any of its
-methods) is an error, one line naming what is missing (exit 2); cells without a report are
-listed on stderr and shown as –.
+A table with nothing in it (no run, no archived report for any of its methods) is an error, one
+line naming what is missing (exit 2); cells without a report are listed on stderr and shown as –.
+
+    python -m experiments.tables table=1 seeds=1 train_args="num_envs=256 lr=1e-3"
+    python -m experiments.tables only_report=true
 
 Run folders are not committed; every evaluation report a table uses is archived (without its
 per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json`` and its run's
@@ -26,6 +24,7 @@ methods of its seed (10 % of its average Δλ over all actions, both seen, teach
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -38,8 +37,25 @@ from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, run_cli
 from gtajax.evaluate import made_by_pool
 
-DEFAULTS = {"table": "all", "seeds": 3, "total_steps": 10_000_000, "episodes": 100, "runs": "experiments/runs",
-            "results": "experiments/results", "train_args": "", "only_report": False}
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class TablesArgs:
+    """The keys of ``python -m experiments.tables`` (``--help`` prints them)."""
+
+    table: str = _f("all", "which table: 1, 2, 3, 4 or all")
+    seeds: int = _f(3, "training seeds per method (0 .. seeds-1)")
+    total_steps: int = _f(10_000_000, "training steps of each run")
+    episodes: int = _f(100, "evaluation episodes per kitchen and object")
+    runs: str = _f("experiments/runs", "folder of the run folders (<method>-s<seed>)")
+    results: str = _f("experiments/results", "where the tables, archived reports and metrics go")
+    train_args: str = _f("", "extra key=value pairs for python -m gtajax.train, space separated")
+    only_report: bool = _f(False, "write the tables from what exists; train and evaluate nothing")
+
+
 TABLE_METHODS = {1: ("baseline", "feedback", "semi25", "semi75"), 2: ("baseline", "feedback", "semi25", "semi75"),
                  3: ("feedback", "semi25", "semi75"), 4: ("baseline", "binary", "language", "feedback")}
 SPLITS = paper.SPLIT_ORDER
@@ -297,7 +313,7 @@ def table4(a, reps, cmd):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_cli(__doc__, DEFAULTS, argv, lambda a: _run(a, argv), name="experiments.tables")
+    return run_cli(__doc__, TablesArgs, argv, lambda a: _run(a, argv), name="experiments.tables")
 
 
 def _run(a: dict, argv: list[str]) -> int:

@@ -8,31 +8,13 @@ the next one, every episode with its own kitchen, target and PRNG key (so the nu
 on the pool's size).  Writes ``eval.json`` (every number, the config, the
 seed, the commit, γ) and prints the tables.
 
-Keys:
-
-========== ==================================================================================
-run        the run folder (required)
-episodes   episodes per (kitchen, object) pair (default 100)
-splits     comma list of splits or ``all`` (default all)
-teacher    ``present``, ``absent`` or ``both`` (default: both; absent only for a Baseline)
-noise      ``true``: evaluate a segmentation agent with noisy masks (paper Table IV)
-baseline   a Baseline run folder: γ = 10 % of its average decrease in uncertainty over all
-           actions (both seen, teacher absent), the paper's rule (§IV-A)
-gamma      fixed γ when no baseline is given (default 2.0, the paper's value)
-greedy     ``true``: take the most likely action instead of sampling
-random     ``true``: replace the run's policy by the uniform random one over its actions (the
-           "random policy" reference of the learning target; the run gives the action set)
-seed       evaluation seed (default 0)
-envs       environments stepped at once (default 256): a pool that works through a split's
-           episodes, each finished one replaced by the next; the results do not depend on it
-chunk      steps per compiled call between progress updates (default 50)
-out        where to write eval.json (default ``<run>/eval.json``)
-quiet      plain progress lines on stdout instead of bars (also when stderr is not a terminal)
-========== ==================================================================================
+    python -m gtajax.evaluate run=runs/semi25-s0 baseline=runs/baseline-s0
+    python -m gtajax.evaluate run=runs/semi25-s0 episodes=10 splits=both_seen,unseen_scenes teacher=absent
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -43,8 +25,37 @@ from typing import Any, NamedTuple
 from gtajax.atomic import write_json
 from gtajax.cli import UserError, git_commit, run_cli
 
-DEFAULTS = {"run": "", "episodes": 100, "splits": "all", "teacher": "both", "noise": False, "baseline": "",
-            "gamma": 2.0, "greedy": False, "random": False, "seed": 0, "out": "", "quiet": False, "chunk": 50, "envs": 256}
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class EvalArgs:
+    """The keys of ``python -m gtajax.evaluate`` (``--help`` prints them)."""
+
+    run: str = _f("", "the run folder (required)")
+    episodes: int = _f(100, "episodes per (kitchen, object) pair (the paper: 100)")
+    splits: list[str] = _f(["all"], "splits to evaluate (both_seen, unseen_scenes, unseen_objects, both_unseen), "
+                                    "or all")
+    teacher: str = _f("both", "present, absent or both (a Baseline: absent only)")
+    noise: bool = _f(False, "evaluate a segmentation agent with noisy masks (paper Table IV)")
+    baseline: str = _f("", "a Baseline run folder: γ = 10 % of its average decrease in uncertainty over all "
+                           "actions (both seen, teacher absent), the paper's rule (§IV-A)")
+    gamma: float = _f(2.0, "fixed γ when no baseline is given (the paper's value)")
+    greedy: bool = _f(False, "take the most likely action instead of sampling")
+    random: bool = _f(False, "replace the run's policy by the uniform random one over its actions (the "
+                             "'random policy' reference of the learning target; the run gives the action set)")
+    seed: int = _f(0, "evaluation seed")
+    out: str = _f("", "where to write eval.json ('' = <run>/eval.json)")
+    quiet: bool = _f(False, "plain progress lines on stdout instead of bars (also when stderr is not a terminal)")
+    chunk: int = _f(50, "steps per compiled call between progress updates")
+    envs: int = _f(256, "environments stepped at once: a pool that works through a split's episodes, each "
+                        "finished one replaced by the next; the results do not depend on it")
+
+
 ALL_SPLITS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
 
 
@@ -373,13 +384,7 @@ def run(a: dict) -> dict:
 
         # zero policy head: equal logits, so sampling is uniform over the run's actions
         params = dict(params, pi={k: np.zeros_like(v) for k, v in params["pi"].items()})
-    splits = ALL_SPLITS if a["splits"] == "all" else tuple(s.strip() for s in a["splits"].split(","))
-    from gtajax.env.splits import check_split
-
-    try:
-        splits = tuple(check_split(s) for s in splits)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    splits = _splits(a["splits"])
     if a["teacher"] not in ("present", "absent", "both"):
         raise UserError(f"teacher={a['teacher']!r}; allowed: present, absent, both")
     if ecfg.feedback == "none":
@@ -413,7 +418,7 @@ def run(a: dict) -> dict:
               "policy": "uniform random" if a["random"] else "trained",
               "trained_steps": meta.get("env_steps"),
               # the settings as given, but with the γ actually used (a baseline's, when one was given)
-              "eval": {**a, "gamma": gamma},
+              "eval": {**a, "splits": ",".join(a["splits"]), "gamma": gamma},
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,
               "baseline_all_dlambda": baseline_avg, "commit": git_commit(), "seconds": time.time() - t0,
               "results": results}
@@ -426,6 +431,18 @@ def run(a: dict) -> dict:
     print(format_tables(results))
     print(f"wrote {out}")
     return report
+
+
+def _splits(given: list[str]) -> tuple[str, ...]:
+    """The splits of ``splits=`` (``all``: the four, in the paper's order), each checked."""
+    from gtajax.env.splits import check_split
+
+    if not given:
+        raise UserError("splits= is empty; give split names (a,b) or all")
+    try:
+        return ALL_SPLITS if list(given) == ["all"] else tuple(check_split(s) for s in given)
+    except ValueError as e:
+        raise UserError(str(e)) from None
 
 
 LINE_EVERY = 10.0  # seconds between progress lines of one split (quiet=true, or not a terminal)
@@ -463,7 +480,7 @@ def _progress(quiet: bool):
 
 
 def main(argv=None) -> int:
-    return run_cli(__doc__, DEFAULTS, argv, _run)
+    return run_cli(__doc__, EvalArgs, argv, _run)
 
 
 def _run(a: dict) -> int:

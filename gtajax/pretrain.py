@@ -11,20 +11,8 @@ cross-entropy; object patches weighted up because they are rare), with Adam.
 Validation frames come from other random walks (another seed) in the same kitchens; the report
 also scores the five test kitchens, which the encoder never saw.
 
-Keys (defaults in brackets):
-
-    out=PATH          where to write the ``.npz`` [gtajax/learn/data/perception-<resolution>.npz]
-    resolution=N      image side [32]
-    kitchens=a,b      kitchen list [the training kitchens]
-    envs=N            parallel random walks [512]
-    frames=N          training frames (a multiple of envs) [131072]
-    val_frames=N      validation frames [16384]
-    walk_steps=N      episode length of a random walk [100]
-    steps=N           Adam steps [4000]
-    batch=N           frames per Adam step [256]
-    lr=X              Adam learning rate, decayed linearly to 0 [0.003]
-    object_weight=X   loss weight of patches that show an object [10.0]
-    seed=N            [0]
+    python -m gtajax.pretrain resolution=16
+    python -m gtajax.pretrain kitchens=kitchen_06 resolution=16 frames=512 steps=50 out=/tmp/p16.npz
 
 Writes the weights, the config, the command, the commit and the validation figures in one ``.npz``
 (no pickles) and prints the figures: per-patch class accuracy (the majority class of the patch),
@@ -34,6 +22,7 @@ patch), and the depth error.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -51,10 +40,32 @@ from gtajax.learn import perception as P
 from gtajax.learn.adam import adam_init, adam_update, linear_schedule
 from gtajax.world.objects import NUM_CATEGORIES, OBJECT_CLASS_BASE
 
-DEFAULTS: dict[str, object] = {
-    "out": "", "resolution": 32, "kitchens": "", "envs": 512, "frames": 131072, "val_frames": 16384,
-    "walk_steps": 100, "steps": 4000, "batch": 256, "lr": 0.003, "object_weight": 10.0, "seed": 0,
-}
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class PretrainArgs:
+    """The keys of ``python -m gtajax.pretrain`` (``--help`` prints them)."""
+
+    out: str = _f("", "where to write the .npz ('' = gtajax/learn/data/perception-<resolution>.npz)")
+    resolution: int = _f(32, "image side in pixels (a multiple of 4)")
+    kitchens: list[str] = _f([], "kitchens of the random walks (empty = the training kitchens; then the report "
+                                 "also scores the test kitchens)")
+    envs: int = _f(512, "parallel random walks")
+    frames: int = _f(131072, "training frames (a multiple of envs)")
+    val_frames: int = _f(16384, "validation frames")
+    walk_steps: int = _f(100, "episode length of a random walk")
+    steps: int = _f(4000, "Adam steps")
+    batch: int = _f(256, "frames per Adam step")
+    lr: float = _f(0.003, "Adam learning rate, decayed linearly to 0")
+    object_weight: float = _f(10.0, "loss weight of patches that show an object")
+    seed: int = _f(0, "PRNG seed (walks, initialisation, batches; validation walks use seed+1000)")
+
+
 # random-walk action probabilities: MoveAhead, RotateLeft, RotateRight, LookUp, LookDown (no Stop)
 WALK_PROBS = np.array([0.4, 0.2, 0.2, 0.1, 0.1], np.float32)
 
@@ -174,7 +185,7 @@ def _run(a: dict) -> int:
     for k in ("envs", "frames", "val_frames", "walk_steps", "steps", "batch"):
         if int(a[k]) <= 0:
             raise UserError(f"{k} must be a positive integer, got {a[k]}")
-    kitchens = tuple(x for x in str(a["kitchens"]).split(",") if x) or tuple(split_kitchens("both_seen"))
+    kitchens = tuple(x for x in a["kitchens"] if x) or tuple(split_kitchens("both_seen"))
     out = str(a["out"]) or P.default_path(res)
     t0 = time.time()
     print(f"pretrain: random walks in {len(kitchens)} training kitchens at {res} px ...", flush=True)
@@ -196,15 +207,20 @@ def _run(a: dict) -> int:
               f"object precision {r['object_precision']:.3f}, depth MAE {r['depth_mae_m']:.3f} m "
               f"({r['object_patches']} object patches)")
     meta = {"command": "python -m gtajax.pretrain " + " ".join(sys.argv[1:]), "commit": git_commit(),
-            "kitchens": list(kitchens), "args": {k: a[k] for k in DEFAULTS if k != "out"}, **report,
+            "kitchens": list(kitchens), "args": _recorded(a), **report,
             "seconds": round(time.time() - t0, 1)}
     P.save(out, pp, cfg, meta)
     print(f"wrote {out} (digest {P.params_digest(pp)}, {time.time() - t0:.0f} s)")
     return 0
 
 
+def _recorded(a: dict) -> dict:
+    """The keys as the encoder file records them (lists as their a,b text, as before the key table)."""
+    return {k: ",".join(v) if isinstance(v, list) else v for k, v in a.items() if k != "out"}
+
+
 def main(argv=None) -> int:
-    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,))
+    return run_cli(__doc__, PretrainArgs, argv, _run, errors=(ValueError,))
 
 
 if __name__ == "__main__":

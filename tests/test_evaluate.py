@@ -7,6 +7,7 @@ episode records, and for its one-line errors.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -110,8 +111,8 @@ def test_gamma_from_the_baseline(runs):
 
     gamma, avg, how = E.baseline_gamma(runs["baseline"], 3, 0, 20)
     assert how == "evaluated now" and gamma == pytest.approx(0.1 * avg) and avg > 0
-    E.run(dict(E.DEFAULTS, run=runs["baseline"], episodes=3, splits="both_seen", teacher="absent", chunk=20,
-               quiet=True))
+    E.run(dict(dataclasses.asdict(E.EvalArgs()), run=runs["baseline"], episodes=3, splits=["both_seen"],
+               teacher="absent", chunk=20, quiet=True))
     rep = json.loads(open(os.path.join(runs["baseline"], "eval.json")).read())
     assert rep["results"][0]["metrics"]["all_dlambda"] == avg  # the same episodes
     assert E.baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
@@ -127,7 +128,7 @@ def test_table_writer_matches_records(loaded, tmp_path):
         results = [_eval(loaded, tp, seed=seed) for tp in (True, False)]
         # the table covers four splits; both_seen's results stand in for all of them
         reports.append({"results": [dict(r, split=s) for r in results for s in tables.SPLITS], "gamma": 0.5})
-    a = dict(tables.DEFAULTS, seeds=2)
+    a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=2)
     lines, data = tables.table1(a, {"feedback": reports}, "cmd")
     for tp, key in ((True, "present/feedback"), (False, "absent/feedback")):
         per_seed = [_independent(next(r for r in rep["results"] if r["teacher_present"] == tp)["records"])["sr"]
@@ -165,6 +166,21 @@ def test_random_policy_reference(runs, tmp_path):
     assert rep["policy"] == "uniform random" and "uniform random policy" in r.stdout
     (res,) = rep["results"]
     assert 9.0 < res["metrics"]["ask_pct"] < 20.0, res["metrics"]["ask_pct"]
+
+
+def test_splits_key_takes_every_list_form():
+    """``splits=``: ``all``, ``a,b`` and ``[a,b]`` (the one list syntax), each name checked (no JAX)."""
+    from gtajax import evaluate as E
+    from gtajax.cli import UserError, parse_kv
+
+    two = ("both_seen", "unseen_scenes")
+    for raw, want in (("all", E.ALL_SPLITS), ("both_seen,unseen_scenes", two), ("[both_seen, unseen_scenes]", two),
+                      ("unseen_objects", ("unseen_objects",))):
+        assert E._splits(parse_kv([f"splits={raw}"], E.EvalArgs)["splits"]) == want, raw
+    assert E._splits(parse_kv([], E.EvalArgs)["splits"]) == E.ALL_SPLITS  # the default
+    for raw, message in (("kitchen", "unknown split"), ("", "empty"), ("all,both_seen", "unknown split")):
+        with pytest.raises(UserError, match=message):
+            E._splits(parse_kv([f"splits={raw}"], E.EvalArgs)["splits"])
 
 
 @pytest.mark.parametrize("args, message", [
@@ -210,7 +226,7 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
         return {"sr": sr, "spl": sr / 2, "all_dlambda": all_dl, "nav_dlambda": 1.0, "ask_dlambda": float("nan"),
                 "ask_pct": 0.0, "consecutive_pct": 0.0, "vapid_pct": 0.0, "insignificant_pct": 0.0}
 
-    a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
+    a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
     rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 2.0,
            "results": [{"split": s, "teacher_present": False, "metrics": metrics(0.25, 3.0), "records": {"x": [1]},
                         "pool": 256}
@@ -242,7 +258,7 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     its report, learning curve and config under results/."""
     from experiments import tables
 
-    a = dict(tables.DEFAULTS, seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
+    a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
     run = tmp_path / "runs" / "feedback-s0"
     run.mkdir(parents=True)
     from gtajax import checkpoint as C  # the tables read the npz's own metadata

@@ -4,6 +4,7 @@ nothing.  Pure Python: no JAX program is compiled."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -66,7 +67,7 @@ def test_tables_note_the_missing_cells(tmp_path, capsys):
     """A table with some reports is written; the cells it lacks are named on stderr."""
     from experiments import tables
 
-    a = dict(tables.DEFAULTS, seeds=2, table="1", only_report=True, runs=str(tmp_path / "runs"),
+    a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=2, table="1", only_report=True, runs=str(tmp_path / "runs"),
              results=str(tmp_path / "results"))
     rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 2.0,
            "results": [{"split": s, "teacher_present": False, "pool": 256,

@@ -171,10 +171,18 @@ def test_real_kitchens_are_within_the_bounds():
         thor._check_bounds(f, thor._read_objects(f / "objects.json"), thor._reachable_points(f / "reachable.json"))
 
 
-def test_check_command_bad_folder(tmp_path, capsys):
-    assert thor_check.main([str(tmp_path / "nope")]) == 2
-    out = capsys.readouterr().out.strip().splitlines()
-    assert len(out) == 1 and "not an AI2-THOR kitchens folder" in out[0]
+@pytest.mark.parametrize("args, message", [
+    (["{nope}"], "not an AI2-THOR kitchens folder"),  # the folder alone: the older form
+    (["folder={nope}", "png=no"], "not an AI2-THOR kitchens folder"),
+    (["folder={tmp}", "kitchens=FloorPlan1,FloorPlan2"], "for FloorPlan1, FloorPlan2"),
+    ([], "folder="), (["{nope}", "{tmp}"], "expected key=value"),
+    (["folder={nope}", "res=big"], "not an integer"), (["folder={nope}", "colour=red"], "unknown key")])
+def test_check_command_bad_input(tmp_path, capsys, args, message):
+    """thor_check's mistakes are one line on stderr, exit status 2 (the key=value dialect)."""
+    with pytest.raises(SystemExit) as e:
+        thor_check.main([a.format(nope=tmp_path / "nope", tmp=tmp_path) for a in args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
 
 
 # --------------------------------------------------------------------------------------------

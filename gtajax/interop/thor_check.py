@@ -1,6 +1,7 @@
 """Check the AI2-THOR import against the data it came from, and render each kitchen's start view.
 
-    python -m gtajax.interop.thor_check ../shared/thor-kitchens [out=thor_check/] [res=128] [png=yes|no] [kitchens=paper|all|FloorPlan1,FloorPlan2]
+    python -m gtajax.interop.thor_check folder=../shared/thor-kitchens [out=thor_check/] [png=no]
+    python -m gtajax.interop.thor_check folder=../shared/thor-kitchens kitchens=FloorPlan1,FloorPlan2
 
 For every imported kitchen (default: the paper's 15, FloorPlan1–10 and 21–25) it prints the
 navigable cells against the data's reachable cells (both counts, the % of data cells navigable,
@@ -8,20 +9,41 @@ and the navigable cells the data does not list), the slots ``P_s`` after ``build
 visibility filter (and how many lie on counter tops), and writes ``<out>/<FloorPlan>.png``: the
 view from the start pose with one random placement of the seven objects (PIL; ``png=no`` skips
 it — rendering compiles once per kitchen, ~13 s each on two CPU cores).  A folder that is
-not a THOR kitchens folder prints one line and exits with status 2.
+not a THOR kitchens folder is a one-line error, exit status 2; a kitchen that fails to import is
+listed as an ERROR row, exit status 1.  (The folder may also be given alone, without ``folder=``.)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from gtajax.cli import UserError, run_cli
 from gtajax.world.spec import KitchenError
 
 PAPER = [f"FloorPlan{i}" for i in (*range(1, 11), *range(21, 26))]
+
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class ThorCheckArgs:
+    """The keys of ``python -m gtajax.interop.thor_check`` (``--help`` prints them)."""
+
+    folder: str = _f("", "the AI2-THOR kitchens folder, FloorPlanN/objects.json … (required)")
+    out: str = _f("thor_check", "folder for the start views <out>/<FloorPlan>.png")
+    res: int = _f(128, "image side of the scenes and start views, in pixels")
+    png: bool = _f(True, "render and write the start views (yes|no)")
+    kitchens: list[str] = _f(["paper"], "paper (FloorPlan1-10, 21-25), all (every FloorPlan* in the folder), "
+                                        "or FloorPlan names")
 
 
 def kitchen_figures(spec, folder, scene) -> dict:
@@ -77,38 +99,34 @@ def render_start(scene, path: Path, seed: int = 0) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    opts = {"out": "thor_check", "res": "128", "png": "yes", "kitchens": "paper"}
-    pos = []
-    for a in argv:
-        if "=" in a and a.split("=", 1)[0] in opts:
-            k, v = a.split("=", 1)
-            opts[k] = v
-        elif a.startswith("-"):
-            print(__doc__.strip().splitlines()[2].strip())
-            return 0 if a in ("-h", "--help") else 2
-        else:
-            pos.append(a)
-    if len(pos) != 1:
-        print("usage: python -m gtajax.interop.thor_check <thor-kitchens folder> [out=thor_check/] [res=128] [png=yes|no] [kitchens=paper]")
-        return 2
-    root = Path(pos[0])
-    if opts["kitchens"] == "paper":
+    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
+    if len(bare) == 1:  # the folder alone, the older form: folder=<it> (more than one: a bad argument)
+        argv = [f"folder={a}" if a in bare else a for a in argv]
+    return run_cli(__doc__, ThorCheckArgs, argv, _run)
+
+
+def _names(root: Path, kitchens: list[str]) -> list[str]:
+    """The FloorPlans of ``kitchens=`` (``paper``, ``all`` or names), each checked to be in ``root``."""
+    if kitchens == ["paper"]:
         names = PAPER
-    elif opts["kitchens"] == "all":
+    elif kitchens == ["all"]:
         names = sorted((p.name for p in root.glob("FloorPlan*") if p.is_dir()), key=lambda s: (len(s), s))
     else:
-        names = [n for n in opts["kitchens"].split(",") if n]
+        names = [n for n in kitchens if n]
     if not root.is_dir() or not names or not all((root / n / "objects.json").is_file() for n in names):
         missing = [n for n in names if not (root / n / "objects.json").is_file()]
-        print(f"thor_check: {root} is not an AI2-THOR kitchens folder (no FloorPlanN/objects.json"
-              f"{' for ' + ', '.join(missing[:3]) + ('…' if len(missing) > 3 else '') if missing and root.is_dir() else ''})")
-        return 2
-    try:
-        res = int(opts["res"])
-    except ValueError:
-        print(f"thor_check: res must be an integer, got {opts['res']!r}")
-        return 2
-    out = Path(opts["out"])
+        which = f" for {', '.join(missing[:3])}{'…' if len(missing) > 3 else ''}" if missing and root.is_dir() else ""
+        raise UserError(f"{root} is not an AI2-THOR kitchens folder (no FloorPlanN/objects.json{which})")
+    return names
+
+
+def _run(a: dict) -> int:
+    if not a["folder"]:
+        raise UserError("folder=<AI2-THOR kitchens folder> is required (e.g. folder=../shared/thor-kitchens)")
+    root = Path(a["folder"])
+    names = _names(root, a["kitchens"])
+    res = a["res"]
+    out = Path(a["out"])
     out.mkdir(parents=True, exist_ok=True)
 
     from gtajax.world.thor import load_thor_kitchen
@@ -129,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(None)
             continue
         f = kitchen_figures(spec, folder, scene)
-        png = out / f"{n}.png" if opts["png"] != "no" else "-"
+        png = out / f"{n}.png" if a["png"] else "-"
         if png != "-":
             render_start(scene, png)
         rows.append(f)

@@ -1,25 +1,38 @@
 """``python -m gtajax.render kitchen=kitchen_01 out=kitchen_01.png`` — save a view as a PNG.
 
-Keys: ``kitchen`` (a built-in name or a kitchen file path), ``out`` (PNG path), ``resolution``
-(pixels, default 256), ``yaw``/``pitch`` (indices; default: the start yaw, level), ``cell``
-(navigable-cell index; default the start), ``seed`` (object placement; -1 for no objects),
-``depth`` (also write ``<out>-depth.png``).
+    python -m gtajax.render kitchen=kitchen_03 yaw=2 seed=-1 depth=true
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from gtajax import progress
 
-DEFAULTS = {"kitchen": "kitchen_01", "out": "", "resolution": 256, "yaw": -1, "pitch": 1, "cell": -1, "seed": 0,
-            "depth": False}
+
+def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class RenderArgs:
+    """The keys of ``python -m gtajax.render`` (``--help`` prints them)."""
+
+    kitchen: str = _f("kitchen_01", "a built-in kitchen name or a kitchen file path")
+    out: str = _f("", "PNG path ('' = <kitchen name>.png)")
+    resolution: int = _f(256, "image side in pixels")
+    yaw: int = _f(-1, "yaw index 0-3, 90° apart (-1 = the kitchen's start yaw)")
+    pitch: int = _f(1, "pitch index 0-3: -30°, 0° (level), 30°, 60° (positive looks down)")
+    cell: int = _f(-1, "navigable-cell index (-1 = the start cell)")
+    seed: int = _f(0, "object placement seed (-1 = no objects)")
+    depth: bool = _f(False, "also write <out>-depth.png")
 
 
 def main(argv: list[str]) -> int:
     from gtajax.cli import run_cli
 
-    return run_cli(__doc__, DEFAULTS, argv, _run, errors=(ValueError,), name="gtajax.render",
+    return run_cli(__doc__, RenderArgs, argv, _run, errors=(ValueError,), name="gtajax.render",
                    what="loading JAX, then the kitchen")
 
 
