@@ -16,24 +16,18 @@ import json
 import os
 import sys
 
-from gtajax.cli import UserError, git_commit, run_cli
-
-
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
-    return dataclasses.field(default=default, metadata={"help": help})
+from gtajax.cli import UserError, git_commit, option, run_cli
 
 
 @dataclasses.dataclass
 class CurvesArgs:
     """The keys of ``python -m experiments.curves`` (``--help`` prints them)."""
 
-    runs: list[str] = _f([], "run folders or metrics .jsonl files (required); name=path labels one")
-    marks: list[int] = _f([500_000, 1_000_000, 2_000_000, 5_000_000, 10_000_000],
+    runs: list[str] = option([], "run folders or metrics .jsonl files (required); name=path labels one")
+    marks: list[int] = option([500_000, 1_000_000, 2_000_000, 5_000_000, 10_000_000],
                           "env steps at which to read the curves (e.g. 5e5,1e6)")
-    window: int = _f(5, "logged updates averaged per mark")
-    out: str = _f("", "also write the table to this Markdown file")
+    window: int = option(5, "logged updates averaged per mark")
+    out: str = option("", "also write the table to this Markdown file")
 
 
 COLUMNS = (("sr", "SR", 3), ("mean_length", "length", 1), ("entropy", "entropy", 2))

@@ -34,26 +34,22 @@ import time
 
 from experiments import paper
 from gtajax.atomic import atomic_write, write_json
-from gtajax.cli import UserError, git_commit, run_cli
+from gtajax.cli import UserError, git_commit, option, run_cli
 from gtajax.evaluate import made_by_pool
-
-
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    return dataclasses.field(default=default, metadata={"help": help})
 
 
 @dataclasses.dataclass
 class TablesArgs:
     """The keys of ``python -m experiments.tables`` (``--help`` prints them)."""
 
-    table: str = _f("all", "which table: 1, 2, 3, 4 or all")
-    seeds: int = _f(3, "training seeds per method (0 .. seeds-1)")
-    total_steps: int = _f(10_000_000, "training steps of each run")
-    episodes: int = _f(100, "evaluation episodes per kitchen and object")
-    runs: str = _f("experiments/runs", "folder of the run folders (<method>-s<seed>)")
-    results: str = _f("experiments/results", "where the tables, archived reports and metrics go")
-    train_args: str = _f("", "extra key=value pairs for python -m gtajax.train, space separated")
-    only_report: bool = _f(False, "write the tables from what exists; train and evaluate nothing")
+    table: str = option("all", "which table: 1, 2, 3, 4 or all")
+    seeds: int = option(3, "training seeds per method (0 .. seeds-1)")
+    total_steps: int = option(10_000_000, "training steps of each run")
+    episodes: int = option(100, "evaluation episodes per kitchen and object")
+    runs: str = option("experiments/runs", "folder of the run folders (<method>-s<seed>)")
+    results: str = option("experiments/results", "where the tables, archived reports and metrics go")
+    train_args: str = option("", "extra key=value pairs for python -m gtajax.train, space separated")
+    only_report: bool = option(False, "write the tables from what exists; train and evaluate nothing")
 
 
 TABLE_METHODS = {1: ("baseline", "feedback", "semi25", "semi75"), 2: ("baseline", "feedback", "semi25", "semi75"),

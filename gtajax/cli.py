@@ -6,6 +6,7 @@ import dataclasses
 import math
 import os
 import sys
+import textwrap
 import typing
 
 
@@ -22,6 +23,14 @@ def fail(message: str, code: int = 2):
 # One dialect for every command: ``key=value`` arguments, typed by the command's spec (a
 # dataclass of fields with ``metadata["help"]``, or a dict of defaults), lists as ``a,b`` (the
 # brackets of ``[a,b]`` optional, items optionally quoted), values literal (no interpolation).
+def option(default, help: str):  # noqa: A002 - a key's default and its --help line
+    """A command's key as a dataclass field: its default (lists copied per instance) and the help
+    line ``--help`` prints (CleanRL style: every key named, defaulted and documented)."""
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda d=default: type(d)(d), metadata={"help": help})
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 def _type_name(t) -> str:
     if typing.get_origin(t) in (list, tuple):
         return f"list[{_type_name(typing.get_args(t)[0])}]"
@@ -139,7 +148,8 @@ def keys_help(spec) -> str:
     lines = ["keys (key=value; lists as a,b):"]
     for k, t, d, h in rows:
         shown = ",".join(map(str, d)) if isinstance(d, (list, tuple)) else d
-        lines.append(f"  {k:<{w}}  {_type_name(t):<9} default {shown!r}" + (f"\n  {'':<{w}}  {h}" if h else ""))
+        lines.append(f"  {k:<{w}}  {_type_name(t):<9} default {shown!r}")
+        lines += textwrap.wrap(h, width=max(100, w + 60), initial_indent=" " * (w + 4), subsequent_indent=" " * (w + 4))
     return "\n".join(lines)
 
 

@@ -23,36 +23,30 @@ import time
 from typing import Any, NamedTuple
 
 from gtajax.atomic import write_json
-from gtajax.cli import UserError, git_commit, run_cli
-
-
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
-    return dataclasses.field(default=default, metadata={"help": help})
+from gtajax.cli import UserError, git_commit, option, run_cli
 
 
 @dataclasses.dataclass
 class EvalArgs:
     """The keys of ``python -m gtajax.evaluate`` (``--help`` prints them)."""
 
-    run: str = _f("", "the run folder (required)")
-    episodes: int = _f(100, "episodes per (kitchen, object) pair (the paper: 100)")
-    splits: list[str] = _f(["all"], "splits to evaluate (both_seen, unseen_scenes, unseen_objects, both_unseen), "
+    run: str = option("", "the run folder (required)")
+    episodes: int = option(100, "episodes per (kitchen, object) pair (the paper: 100)")
+    splits: list[str] = option(["all"], "splits to evaluate (both_seen, unseen_scenes, unseen_objects, both_unseen), "
                                     "or all")
-    teacher: str = _f("both", "present, absent or both (a Baseline: absent only)")
-    noise: bool = _f(False, "evaluate a segmentation agent with noisy masks (paper Table IV)")
-    baseline: str = _f("", "a Baseline run folder: γ = 10 % of its average decrease in uncertainty over all "
+    teacher: str = option("both", "present, absent or both (a Baseline: absent only)")
+    noise: bool = option(False, "evaluate a segmentation agent with noisy masks (paper Table IV)")
+    baseline: str = option("", "a Baseline run folder: γ = 10 % of its average decrease in uncertainty over all "
                            "actions (both seen, teacher absent), the paper's rule (§IV-A)")
-    gamma: float = _f(2.0, "fixed γ when no baseline is given (the paper's value)")
-    greedy: bool = _f(False, "take the most likely action instead of sampling")
-    random: bool = _f(False, "replace the run's policy by the uniform random one over its actions (the "
+    gamma: float = option(2.0, "fixed γ when no baseline is given (the paper's value)")
+    greedy: bool = option(False, "take the most likely action instead of sampling")
+    random: bool = option(False, "replace the run's policy by the uniform random one over its actions (the "
                              "'random policy' reference of the learning target; the run gives the action set)")
-    seed: int = _f(0, "evaluation seed")
-    out: str = _f("", "where to write eval.json ('' = <run>/eval.json)")
-    quiet: bool = _f(False, "plain progress lines on stdout instead of bars (also when stderr is not a terminal)")
-    chunk: int = _f(50, "steps per compiled call between progress updates")
-    envs: int = _f(256, "environments stepped at once: a pool that works through a split's episodes, each "
+    seed: int = option(0, "evaluation seed")
+    out: str = option("", "where to write eval.json ('' = <run>/eval.json)")
+    quiet: bool = option(False, "plain progress lines on stdout instead of bars (also when stderr is not a terminal)")
+    chunk: int = option(50, "steps per compiled call between progress updates")
+    envs: int = option(256, "environments stepped at once: a pool that works through a split's episodes, each "
                         "finished one replaced by the next; the results do not depend on it")
 
 

@@ -26,7 +26,7 @@ import dataclasses
 import sys
 import time
 
-from gtajax.cli import UserError, git_commit, run_cli, start_line
+from gtajax.cli import UserError, git_commit, option, run_cli, start_line
 
 if __name__ == "__main__" and not {"-h", "--help"} & set(sys.argv[1:]):
     start_line("gtajax.pretrain", "loading JAX, then random walks in the training kitchens")  # before JAX
@@ -41,29 +41,23 @@ from gtajax.learn.adam import adam_init, adam_update, linear_schedule
 from gtajax.world.objects import NUM_CATEGORIES, OBJECT_CLASS_BASE
 
 
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
-    return dataclasses.field(default=default, metadata={"help": help})
-
-
 @dataclasses.dataclass
 class PretrainArgs:
     """The keys of ``python -m gtajax.pretrain`` (``--help`` prints them)."""
 
-    out: str = _f("", "where to write the .npz ('' = gtajax/learn/data/perception-<resolution>.npz)")
-    resolution: int = _f(32, "image side in pixels (a multiple of 4)")
-    kitchens: list[str] = _f([], "kitchens of the random walks (empty = the training kitchens; then the report "
+    out: str = option("", "where to write the .npz ('' = gtajax/learn/data/perception-<resolution>.npz)")
+    resolution: int = option(32, "image side in pixels (a multiple of 4)")
+    kitchens: list[str] = option([], "kitchens of the random walks (empty = the training kitchens; then the report "
                                  "also scores the test kitchens)")
-    envs: int = _f(512, "parallel random walks")
-    frames: int = _f(131072, "training frames (a multiple of envs)")
-    val_frames: int = _f(16384, "validation frames")
-    walk_steps: int = _f(100, "episode length of a random walk")
-    steps: int = _f(4000, "Adam steps")
-    batch: int = _f(256, "frames per Adam step")
-    lr: float = _f(0.003, "Adam learning rate, decayed linearly to 0")
-    object_weight: float = _f(10.0, "loss weight of patches that show an object")
-    seed: int = _f(0, "PRNG seed (walks, initialisation, batches; validation walks use seed+1000)")
+    envs: int = option(512, "parallel random walks")
+    frames: int = option(131072, "training frames (a multiple of envs)")
+    val_frames: int = option(16384, "validation frames")
+    walk_steps: int = option(100, "episode length of a random walk")
+    steps: int = option(4000, "Adam steps")
+    batch: int = option(256, "frames per Adam step")
+    lr: float = option(0.003, "Adam learning rate, decayed linearly to 0")
+    object_weight: float = option(10.0, "loss weight of patches that show an object")
+    seed: int = option(0, "PRNG seed (walks, initialisation, batches; validation walks use seed+1000)")
 
 
 # random-walk action probabilities: MoveAhead, RotateLeft, RotateRight, LookUp, LookDown (no Stop)

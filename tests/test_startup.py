@@ -131,7 +131,7 @@ def test_progress_lines(capsys, monkeypatch):
 
 
 @pytest.mark.parametrize("module,args", [
-    ("gtajax.replay", ["kitchen=nope"]), ("gtajax.render", ["kitchen=nope"]),
+    ("gtajax.replay", ["kitchen=nope"]), ("gtajax.view", ["kitchen=nope"]),
     ("gtajax.pretrain", ["resolution=7"]), ("experiments.tables", ["seeds=0"])])
 def test_every_command_says_it_started_first(module, args):
     """Each key=value command prints ``<module>: starting`` first, at once, on stdout — and a bad

@@ -22,27 +22,21 @@ from pathlib import Path
 
 import numpy as np
 
-from gtajax.cli import UserError, run_cli
+from gtajax.cli import UserError, option, run_cli
 from gtajax.world.spec import KitchenError
 
 PAPER = [f"FloorPlan{i}" for i in (*range(1, 11), *range(21, 26))]
-
-
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda d=default: list(d), metadata={"help": help})
-    return dataclasses.field(default=default, metadata={"help": help})
 
 
 @dataclasses.dataclass
 class ThorCheckArgs:
     """The keys of ``python -m gtajax.interop.thor_check`` (``--help`` prints them)."""
 
-    folder: str = _f("", "the AI2-THOR kitchens folder, FloorPlanN/objects.json … (required)")
-    out: str = _f("thor_check", "folder for the start views <out>/<FloorPlan>.png")
-    res: int = _f(128, "image side of the scenes and start views, in pixels")
-    png: bool = _f(True, "render and write the start views (yes|no)")
-    kitchens: list[str] = _f(["paper"], "paper (FloorPlan1-10, 21-25), all (every FloorPlan* in the folder), "
+    folder: str = option("", "the AI2-THOR kitchens folder, FloorPlanN/objects.json … (required)")
+    out: str = option("thor_check", "folder for the start views <out>/<FloorPlan>.png")
+    res: int = option(128, "image side of the scenes and start views, in pixels")
+    png: bool = option(True, "render and write the start views (yes|no)")
+    kitchens: list[str] = option(["paper"], "paper (FloorPlan1-10, 21-25), all (every FloorPlan* in the folder), "
                                         "or FloorPlan names")
 
 
@@ -102,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     bare = [a for a in argv if "=" not in a and not a.startswith("-")]
     if len(bare) == 1:  # the folder alone, the older form: folder=<it> (more than one: a bad argument)
         argv = [f"folder={a}" if a in bare else a for a in argv]
-    return run_cli(__doc__, ThorCheckArgs, argv, _run)
+    return run_cli(__doc__, ThorCheckArgs, argv, _run, name="gtajax.interop.thor_check",
+                   what="loading JAX, then the kitchens")
 
 
 def _names(root: Path, kitchens: list[str]) -> list[str]:

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from gtajax.cli import UserError, check_value
+from gtajax.cli import UserError, check_value, option
 
 # curriculum -> (feedback mode, η)   (paper §IV; docs/design.md §3)
 CURRICULA: dict[str, tuple[str, float]] = {
@@ -27,74 +27,68 @@ class ConfigError(ValueError):
     """A user's mistake in the training configuration (one line, no traceback)."""
 
 
-def _f(default, help: str, **kw):  # noqa: A002 - CleanRL-style field help
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help}, **kw)
-    return field(default=default, metadata={"help": help}, **kw)
-
-
 @dataclass
 class TrainConfig:
     """Every hyperparameter of ``python -m gtajax.train`` (CleanRL style: named, defaulted,
     documented; ``--help`` prints these)."""
 
-    curriculum: str = _f("semi25", "baseline | feedback | semi25 | semi75 | binary | language "
+    curriculum: str = option("semi25", "baseline | feedback | semi25 | semi75 | binary | language "
                                    "(feedback mode and teacher probability η)")
-    seed: int = _f(0, "PRNG seed (params, env, actions, minibatches)")
-    total_steps: int = _f(10_000_000, "environment steps to train for (rounded down to whole updates)")
-    num_envs: int = _f(512, "parallel environments (split over the devices)")
-    num_steps: int = _f(32, "rollout length per update (steps per env); BPTT length")
-    num_minibatches: int = _f(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
-    update_epochs: int = _f(4, "PPO epochs per update")
-    lr: float = _f(1e-3, "Adam learning rate (initial; paper 3e-4 with ~8x more gradient steps)")
-    anneal_lr: bool = _f(True, "decay the learning rate linearly to 0 over the run")
-    adam_eps: float = _f(1e-5, "Adam epsilon")
-    gamma: float = _f(0.99, "discount factor")
-    gae_lambda: float = _f(0.95, "GAE lambda")
-    clip_eps: float = _f(0.1, "PPO ratio clip")
-    clip_vloss: bool = _f(True, "clip the value loss (value change clipped by clip_eps)")
-    vf_coef: float = _f(0.5, "value-loss coefficient")
-    ent_coef: float = _f(0.01, "entropy-bonus coefficient")
-    max_grad_norm: float = _f(0.5, "global gradient-norm clip")
-    norm_adv: bool = _f(True, "normalise advantages per minibatch")
-    resolution: int = _f(32, "image side in pixels (16 and 32 have a shipped frozen encoder; a multiple of 8)")
-    split: str = _f("both_seen", "training split: both_seen | unseen_scenes | unseen_objects | both_unseen")
-    scenes: str = _f("builtin", "kitchen set: builtin | thor:<folder>")
-    kitchens: list[str] = _f([], "override the split's kitchen list (names or paths)")
-    categories: list[str] = _f([], "override the split's target categories (e.g. [Apple])")
-    max_episode_steps: int = _f(500, "episode length limit")
-    success_reward: float = _f(10.0, "reward for a successful Stop (paper: +10)")
-    step_penalty: float = _f(0.01, "penalty every step (paper: 0.01)")
-    reward_shaping: float = _f(0.0, "weight of the reward for reducing the geodesic distance to the goal "
+    seed: int = option(0, "PRNG seed (params, env, actions, minibatches)")
+    total_steps: int = option(10_000_000, "environment steps to train for (rounded down to whole updates)")
+    num_envs: int = option(512, "parallel environments (split over the devices)")
+    num_steps: int = option(32, "rollout length per update (steps per env); BPTT length")
+    num_minibatches: int = option(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
+    update_epochs: int = option(4, "PPO epochs per update")
+    lr: float = option(1e-3, "Adam learning rate (initial; paper 3e-4 with ~8x more gradient steps)")
+    anneal_lr: bool = option(True, "decay the learning rate linearly to 0 over the run")
+    adam_eps: float = option(1e-5, "Adam epsilon")
+    gamma: float = option(0.99, "discount factor")
+    gae_lambda: float = option(0.95, "GAE lambda")
+    clip_eps: float = option(0.1, "PPO ratio clip")
+    clip_vloss: bool = option(True, "clip the value loss (value change clipped by clip_eps)")
+    vf_coef: float = option(0.5, "value-loss coefficient")
+    ent_coef: float = option(0.01, "entropy-bonus coefficient")
+    max_grad_norm: float = option(0.5, "global gradient-norm clip")
+    norm_adv: bool = option(True, "normalise advantages per minibatch")
+    resolution: int = option(32, "image side in pixels (16 and 32 have a shipped frozen encoder; a multiple of 8)")
+    split: str = option("both_seen", "training split: both_seen | unseen_scenes | unseen_objects | both_unseen")
+    scenes: str = option("builtin", "kitchen set: builtin | thor:<folder>")
+    kitchens: list[str] = option([], "override the split's kitchen list (names or paths)")
+    categories: list[str] = option([], "override the split's target categories (e.g. [Apple])")
+    max_episode_steps: int = option(500, "episode length limit")
+    success_reward: float = option(10.0, "reward for a successful Stop (paper: +10)")
+    step_penalty: float = option(0.01, "penalty every step (paper: 0.01)")
+    reward_shaping: float = option(0.0, "weight of the reward for reducing the geodesic distance to the goal "
                                     "(AllenAct ObjectNav's shaping_weight; 0 = the paper's reward)")
-    encoder_dense: int = _f(0, "dense layer after the merged frozen features (0 = none: flatten)")
-    target_proj: int = _f(32, "target-embedding projection size")
-    feedback_proj: int = _f(32, "language-feedback-embedding projection size")
-    gru_size: int = _f(128, "GRU hidden size (paper-ish: 256)")
-    backbone: list[int] = _f([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
-    stop_bias: float = _f(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
-    perception_path: str = _f("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
-    perception_merge: int = _f(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
-    target_presence: bool = _f(True, "also read the frozen encoder's object-presence head at the "
+    encoder_dense: int = option(0, "dense layer after the merged frozen features (0 = none: flatten)")
+    target_proj: int = option(32, "target-embedding projection size")
+    feedback_proj: int = option(32, "language-feedback-embedding projection size")
+    gru_size: int = option(128, "GRU hidden size (paper-ish: 256)")
+    backbone: list[int] = option([128, 128], "widths of the shared ReLU backbone (paper: [256, 256])")
+    stop_bias: float = option(0.0, "initial bias of the Stop logit (negative: the untrained policy explores longer)")
+    perception_path: str = option("", "the frozen encoder's .npz ('' = the shipped one for this resolution)")
+    perception_merge: int = option(32, "channels of the trainable 2x2 merge over the frozen, target-gated features")
+    target_presence: bool = option(True, "also read the frozen encoder's object-presence head at the "
                                      "target's category (an 8x8 map into the merge, its maximum into the GRU)")
-    stop_aux_coef: float = _f(0.5, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
+    stop_aux_coef: float = option(0.5, "weight of an auxiliary loss teaching a head on the backbone whether Stop "
                                    "would succeed now (binary cross-entropy on the env's answer; 0 = off, no head)")
-    stop_gate: bool = _f(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
+    stop_gate: bool = option(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
-    stop_sharpness: float = _f(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    out: str = _f("", "run folder (default runs/<curriculum>-s<seed>)")
-    resume: bool = _f(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
-    quiet: bool = _f(False, "plain log lines instead of the progress bar")
-    checkpoint_every: int = _f(50, "checkpoint every N updates (and always at the end)")
-    log_every: int = _f(1, "write a metrics.jsonl line every N updates")
-    cpu_devices: int = _f(0, "CPU only: split the host into N XLA devices "
+    stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
+    out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
+    resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
+    quiet: bool = option(False, "plain log lines instead of the progress bar")
+    checkpoint_every: int = option(50, "checkpoint every N updates (and always at the end)")
+    log_every: int = option(1, "write a metrics.jsonl line every N updates")
+    cpu_devices: int = option(0, "CPU only: split the host into N XLA devices "
                              "(0 = one per core, 1 = off); takes effect at process start")
-    distributed: bool = _f(False, "multi-host: call jax.distributed.initialize() first (the coordinator comes "
+    distributed: bool = option(False, "multi-host: call jax.distributed.initialize() first (the coordinator comes "
                                   "from the cluster environment, or from the three keys below)")
-    coordinator: str = _f("", "multi-host: coordinator address host:port (with distributed=true)")
-    num_processes: int = _f(0, "multi-host: number of processes (0 = from the cluster environment)")
-    process_id: int = _f(-1, "multi-host: this process's index (-1 = from the cluster environment)")
+    coordinator: str = option("", "multi-host: coordinator address host:port (with distributed=true)")
+    num_processes: int = option(0, "multi-host: number of processes (0 = from the cluster environment)")
+    process_id: int = option(-1, "multi-host: this process's index (-1 = from the cluster environment)")
 
 
 # keys that may differ between a run and its resumption (they do not change the numbers)

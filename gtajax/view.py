@@ -1,6 +1,10 @@
-"""``python -m gtajax.render kitchen=kitchen_01 out=kitchen_01.png`` — save a view as a PNG.
+"""``python -m gtajax.view kitchen=kitchen_01 out=kitchen_01.png`` — save a view of a kitchen as a PNG.
 
-    python -m gtajax.render kitchen=kitchen_03 yaw=2 seed=-1 depth=true
+    python -m gtajax.view kitchen=kitchen_03 yaw=2 seed=-1 depth=true
+
+A command over the layers (the kitchen built into a scene, then rendered), so it lives above them,
+not in ``gtajax/render/`` (which imports nothing above itself). Its body loads JAX after the first
+line.
 """
 
 from __future__ import annotations
@@ -9,34 +13,30 @@ import dataclasses
 import sys
 
 from gtajax import progress
-
-
-def _f(default, help: str):  # noqa: A002 - a key's default and its --help line
-    return dataclasses.field(default=default, metadata={"help": help})
+from gtajax.cli import option, run_cli
 
 
 @dataclasses.dataclass
 class RenderArgs:
-    """The keys of ``python -m gtajax.render`` (``--help`` prints them)."""
+    """The keys of ``python -m gtajax.view`` (``--help`` prints them)."""
 
-    kitchen: str = _f("kitchen_01", "a built-in kitchen name or a kitchen file path")
-    out: str = _f("", "PNG path ('' = <kitchen name>.png)")
-    resolution: int = _f(256, "image side in pixels")
-    yaw: int = _f(-1, "yaw index 0-3, 90° apart (-1 = the kitchen's start yaw)")
-    pitch: int = _f(1, "pitch index 0-3: -30°, 0° (level), 30°, 60° (positive looks down)")
-    cell: int = _f(-1, "navigable-cell index (-1 = the start cell)")
-    seed: int = _f(0, "object placement seed (-1 = no objects)")
-    depth: bool = _f(False, "also write <out>-depth.png")
+    kitchen: str = option("kitchen_01", "a built-in kitchen name or a kitchen file path")
+    out: str = option("", "PNG path ('' = <kitchen name>.png)")
+    resolution: int = option(256, "image side in pixels")
+    yaw: int = option(-1, "yaw index 0-3, 90° apart (-1 = the kitchen's start yaw)")
+    pitch: int = option(1, "pitch index 0-3: -30°, 0° (level), 30°, 60° (positive looks down)")
+    cell: int = option(-1, "navigable-cell index (-1 = the start cell)")
+    seed: int = option(0, "object placement seed (-1 = no objects)")
+    depth: bool = option(False, "also write <out>-depth.png")
 
 
 def main(argv: list[str]) -> int:
-    from gtajax.cli import run_cli
-
-    return run_cli(__doc__, RenderArgs, argv, _run, errors=(ValueError,), name="gtajax.render",
+    return run_cli(__doc__, RenderArgs, argv, _run, errors=(ValueError,), name="gtajax.view",
                    what="loading JAX, then the kitchen")
 
 
 def _run(a: dict) -> None:
+    # deferred: JAX and the renderer load after the first line (the command's one late import)
     import jax
     import numpy as np
     from PIL import Image
