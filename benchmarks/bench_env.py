@@ -5,8 +5,8 @@ jax       : one jitted ``lax.scan`` over ``T`` steps of the vmapped ``ObjectNavE
             uncertainty map on, default resolution (32 px), the both_seen split (10 kitchens).  The
             observation is kept alive by folding a checksum of its pixels and feedback mask into
             the carry (otherwise XLA would drop the render).  Timed after a warm-up call; median
-            (and best) of ``--repeats`` calls.  The batch is split over the host's XLA devices
-            (one per core, ``--devices``) by ``jax.shard_map``, as the trainer splits it; the
+            (and best) of ``repeats`` calls.  The batch is split over the host's XLA devices
+            (one per core, ``devices=N``) by ``jax.shard_map``, as the trainer splits it; the
             map-off batch is also timed on one device (``jax_1dev``: the scaling).
 gym       : the same through ``gtajax.interop.gym.ObjectNavVectorEnv`` (numpy actions in, numpy
             observations/infos out, per step), when that module exists.
@@ -22,17 +22,17 @@ hires     : the jax scan at 64 and 128 px for 4096 environments, on two kitchens
             ten at 128 px takes minutes to build, and steps/s hardly depends on the kitchen
             count: the step gathers from one kitchen's cache per env); full run only.
 
-    python benchmarks/bench_env.py            # full run (~7 min on 2 cores)
-    python benchmarks/bench_env.py --quick    # smoke run: one small kitchen, 16 px, 8 envs, no 64 px
+    python benchmarks/bench_env.py               # full run (~7 min on 2 cores)
+    python benchmarks/bench_env.py quick=true    # smoke run: one small kitchen, 16 px, 8 envs, no 64 px
 
 The script re-executes itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` when that is not set
-(it gave 1.7× on rendering here).  Writes ``benchmarks/results/env.json`` (``--out``) and prints a
+(it gave 1.7× on rendering here).  Writes ``benchmarks/results/env.json`` (``out=``) and prints a
 table.  The machine may be shared: the load average is recorded with the results.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -40,6 +40,7 @@ import resource
 import statistics
 import sys
 import time
+from dataclasses import field
 from pathlib import Path
 
 import jax
@@ -47,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.atomic import write_text
+from gtajax.cli import run_cli
 
 ROOT = Path(__file__).resolve().parent
 REPO = ROOT.parent
@@ -323,14 +325,22 @@ def _row(label, r):
             f" {r.get('compile_and_first_call_s', 0):>9.1f}")
 
 
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "tiny smoke run"})
+    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
+    repeats: int = field(default=0, metadata={"help": "timed calls per measurement (0 = the run's own: 3, quick 2)"})
+    devices: int = field(default=0, metadata={
+        "help": "XLA host devices the jax scan is split over (0 = one per core; set at start-up)"})
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="tiny smoke run")
-    ap.add_argument("--out", default=str(DEFAULT_OUT), help="JSON output path")
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--devices", type=int, default=0,
-                    help="XLA host devices the jax scan is split over (0 = one per core; set at start-up)")
-    args = ap.parse_args(argv)
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(args: Options) -> int:
     cfg = dict(QUICK if args.quick else FULL)
     if args.repeats:
         cfg["repeats"] = args.repeats
@@ -367,9 +377,24 @@ def main(argv=None) -> int:
     print(f"bank: {len(env.scenes)} kitchens, {result['bank_cache_mb']:.0f} MB cache, "
           f"{result['bank_build_s']:.1f} s", flush=True)
 
+    jax_rows = _jax_rows(env, cfg, result)
+    _reference_and_limits(env, cfg, result, jax_rows, args.quick)
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result["load_average_end"] = list(os.getloadavg())
+    result["total_seconds"] = time.perf_counter() - t_start
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_text(str(out), json.dumps(result, indent=2))
+    print(f"wrote {out} ({result['total_seconds']:.0f} s)")
+    return 0
+
+
+def _jax_rows(env, cfg, result: dict) -> list[dict]:
+    """The jax scan at every batch (and on one device, with the map off, at high resolution):
+    ``result``'s ``jax``, ``jax_1dev``, ``map_off`` and ``hires``; returns the ``jax`` rows."""
     header = f"{'path':<28s} {'envs':>6s} {'steps/s (med)':>14s} {'steps/s (best)':>14s} {'compile s':>9s}"
     print(header)
-    nd = len(jax.devices())  # one per core unless --devices says otherwise (see __main__)
+    nd = len(jax.devices())  # one per core unless devices= says otherwise (see __main__)
     jax_rows = []
     for b in cfg["batches"]:
         r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=nd)
@@ -405,7 +430,12 @@ def main(argv=None) -> int:
         result["hires"].append(r)
         print(_row(f"jax scan (Φ on) {res_hi} px", r), flush=True)
         del env_hi
+    return jax_rows
 
+
+def _reference_and_limits(env, cfg, result: dict, jax_rows: list[dict], quick: bool) -> None:
+    """The gym adapter, the NumPy reference, the speed-up over it and the limits, into ``result``."""
+    nd = len(jax.devices())
     gym_rows = []
     for b in cfg["gym_batches"]:
         r = time_gym(cfg, b, cfg["repeats"])
@@ -434,21 +464,13 @@ def main(argv=None) -> int:
           f"(jax scan, {best['batch']} envs)")
     big = max(jax_rows, key=lambda r: r["batch"]) if cfg["limits_batch"] is None else \
         next(r for r in jax_rows if r["batch"] == cfg["limits_batch"])
-    lim = result["limits"] = limits(env, big["batch"], big["scan_steps"], nd, big["steps_per_s_median"], args.quick)
+    lim = result["limits"] = limits(env, big["batch"], big["scan_steps"], nd, big["steps_per_s_median"], quick)
     print(f"the limit at {lim['batch']} envs: {lim['flops_per_step'] / 1e3:,.0f} kFLOP and {lim['bytes_per_step'] / 1e3:,.0f} kB "
           f"(XLA's bytes accessed) per step = {lim['flops_per_pixel']:,.0f} FLOP / {lim['bytes_per_pixel']:,.0f} B per "
           f"pixel; at {lim['steps_per_s']:,.0f} steps/s {lim['gflops_achieved']:.1f} GFLOP/s = "
           f"{100 * lim['flop_fraction']:.1f} % of the matmul peak ({lim['matmul_gflops']:.0f}), "
           f"{lim['gb_per_s_achieved']:.1f} GB/s = {100 * lim['bytes_fraction']:.0f} % of the stream bandwidth "
           f"({lim['memory_gb_per_s']:.1f})", flush=True)
-    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    result["load_average_end"] = list(os.getloadavg())
-    result["total_seconds"] = time.perf_counter() - t_start
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_text(str(out), json.dumps(result, indent=2))
-    print(f"wrote {out} ({result['total_seconds']:.0f} s)")
-    return 0
 
 
 if __name__ == "__main__":
@@ -457,6 +479,6 @@ if __name__ == "__main__":
     from benchmarks.common import devices_arg
     from gtajax.cli import reexec_with_hugepages
 
-    # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (--devices)
+    # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (devices=N)
     reexec_with_hugepages(devices_arg(sys.argv[1:]))
     sys.exit(main())

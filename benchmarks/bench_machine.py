@@ -9,14 +9,17 @@ the first matrix and the streamed array sharded over a 1-D mesh), so the ceiling
 the whole machine as a multi-device program sees it; ``bench_train`` does this in its own
 process.
 
-    python -m benchmarks.bench_machine [--quick]
+    python -m benchmarks.bench_machine [quick=true] [out=FOLDER]
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import sys
+from dataclasses import field
 
 from benchmarks.common import ensure_hugepages, machine, timeit, write_json
+from gtajax.cli import run_cli
 
 
 def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) -> dict:
@@ -68,14 +71,22 @@ def run(n: int = 2048, mem_mb: int = 512, repeats: int = 5, out_dir=None) -> dic
     return payload
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=None)
-    a = ap.parse_args(argv)
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "small sizes (a 512 matmul, a 32 MB stream): a smoke run"})
+    out: str = field(default="", metadata={"help": "results folder (default benchmarks/results)"})
+
+
+def main(argv=None) -> int:
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(a: Options) -> None:
     ensure_hugepages()
-    run(n=512, mem_mb=32, repeats=2, out_dir=a.out) if a.quick else run(out_dir=a.out)
+    run(n=512, mem_mb=32, repeats=2, out_dir=a.out or None) if a.quick else run(out_dir=a.out or None)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

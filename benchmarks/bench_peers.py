@@ -8,14 +8,17 @@ in the same process at the same batches (``gtajax_over_peer_same_process``: its 
 peer's, batch by batch; one device for all).  Install the peers with
 ``pip install -e ".[bench]"``; a missing peer is reported as skipped.
 
-    python -m benchmarks.bench_peers [--quick]
+    python -m benchmarks.bench_peers [quick=true] [out=FOLDER]
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import sys
+from dataclasses import field
 
 from benchmarks.common import ensure_hugepages, machine, table, timeit, write_json
+from gtajax.cli import run_cli
 
 STEPS = 64
 
@@ -90,7 +93,7 @@ def _gtajax_roll(batch: int, steps: int, quick: bool = False):
     return roll, states
 
 
-GTAJAX = "gtajax ObjectNav (RGB-D + segmentation, Φ; 32 px, 16 px in --quick)"
+GTAJAX = "gtajax ObjectNav (RGB-D + segmentation, Φ; 32 px, 16 px in quick=true)"
 PEERS = {"navix Navix-Empty-8x8-v0 (symbolic)": _navix_roll,
          "navix Navix-Empty-8x8-v0 (rgb 64x64)": _navix_rgb_roll, "xminigrid MiniGrid-Empty-8x8 (symbolic)": _xminigrid_roll}
 
@@ -137,17 +140,25 @@ def _ratios(rows: list[dict]) -> dict:
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run)")
-    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
-    a = ap.parse_args(argv)
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "tiny sizes (a smoke run)"})
+    out: str = field(default="", metadata={"help": "results folder (default benchmarks/results)"})
+
+
+def main(argv=None) -> int:
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(a: Options) -> None:
     ensure_hugepages()
     if a.quick:
-        run(batches=(64,), steps=8, repeats=3, out_dir=a.out, quick=True)
+        run(batches=(64,), steps=8, repeats=3, out_dir=a.out or None, quick=True)
     else:
-        run(out_dir=a.out)
+        run(out_dir=a.out or None)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

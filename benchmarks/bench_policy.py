@@ -7,7 +7,7 @@ fwd+bwd   : ``value_and_grad`` of the PPO loss over a minibatch of B samples lai
             computed once by the rollout), plus one Adam step.
 
     python benchmarks/bench_policy.py                      # default config, 16 and 32 px
-    python benchmarks/bench_policy.py --variants           # also the sizes compared in the notes
+    python benchmarks/bench_policy.py variants=true        # also the sizes compared in the notes
 
 Prints a table and writes benchmarks/results/policy.json: medians and bests over repeats
 after compile (the best is the steadier figure when other jobs share the 2 cores).
@@ -15,17 +15,19 @@ Try ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (docs/performance_notes.md) for la
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
 import platform
+import sys
 import time
+from dataclasses import field
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtajax.cli import UserError, run_cli
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm
 from gtajax.learn.policy import PolicyConfig, apply_policy, init_policy, initial_hidden, num_params, percept
 from gtajax.learn.ppo import PPOLossConfig, make_ppo_loss
@@ -121,16 +123,26 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
     }
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32],
-                    help="frame sizes with a frozen encoder (shipped: 16, 32; others: python -m gtajax.pretrain)")
-    ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--variants", action="store_true", help="also benchmark alternative sizes")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "policy.json"))
-    args = ap.parse_args()
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
 
+    batches: list[int] = field(default_factory=lambda: [1024, 4096], metadata={"help": "batch sizes (samples)"})
+    sizes: list[int] = field(default_factory=lambda: [16, 32], metadata={
+        "help": "frame sizes with a frozen encoder (shipped: 16, 32; others: python -m gtajax.pretrain)"})
+    repeats: int = field(default=7, metadata={"help": "timed calls per measurement"})
+    variants: bool = field(default=False, metadata={"help": "also benchmark alternative sizes"})
+    out: str = field(default=os.path.join(os.path.dirname(__file__), "results", "policy.json"),
+                     metadata={"help": "JSON output path"})
+
+
+def main(argv=None) -> int:
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(args: Options) -> None:
+    if not args.batches or not args.sizes:
+        raise UserError("batches= and sizes= need at least one value each")
     variants = {"default": {}}
     if args.variants:
         variants.update({
@@ -167,4 +179,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

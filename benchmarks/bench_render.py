@@ -12,17 +12,17 @@ env variants (separate processes): ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` and
          devices by ``jax.shard_map`` (docs/performance_notes.md).
 
     python benchmarks/bench_render.py              # full run (several minutes on 2 cores)
-    python benchmarks/bench_render.py --devices 1  # the hot path on one XLA device only
-    python benchmarks/bench_render.py --quick      # smoke run, tiny sizes, no env variants
+    python benchmarks/bench_render.py devices=1    # the hot path on one XLA device only
+    python benchmarks/bench_render.py quick=true   # smoke run, tiny sizes, no env variants
 
-Timings: one warm-up call (compile) + one more, then ``--repeats`` timed calls with
+Timings: one warm-up call (compile) + one more, then ``repeats`` timed calls with
 ``block_until_ready``; the table shows the median (and the best, steadier on a shared machine).
-Writes ``benchmarks/results/render.json`` (``--out`` to change) and prints a table.
+Writes ``benchmarks/results/render.json`` (``out=`` to change) and prints a table.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -31,12 +31,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import field
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtajax.cli import parse_kv, run_cli
 from gtajax.render import camera
 from gtajax.render.frame import compose_objects, packed_view, ray_tables, static_cached, static_direct
 from gtajax.render.objects import compose
@@ -237,6 +239,9 @@ ENV_VARIANTS = {
 }
 
 
+VARIANT_CHILD = "--variant-child"  # internal: env_sweep's child processes, `--variant-child PATH key=value...`
+
+
 def env_sweep(args) -> dict:
     out = {}
     for name, env in ENV_VARIANTS.items():
@@ -244,7 +249,7 @@ def env_sweep(args) -> dict:
         e.update(env)
         with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
             path = f.name
-        cmd = [sys.executable, __file__, "--variant-child", path, "--kitchen", args.kitchen] + (["--quick"] if args.quick else [])
+        cmd = [sys.executable, __file__, VARIANT_CHILD, path, f"kitchen={args.kitchen}", f"quick={args.quick}"]
         r = subprocess.run(cmd, env=e, capture_output=True, text=True)
         if r.returncode != 0:
             out[name] = {"env": env, "error": r.stderr[-2000:]}
@@ -257,22 +262,30 @@ def env_sweep(args) -> dict:
     return out
 
 
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "tiny sizes: a smoke test, not a measurement"})
+    kitchen: str = field(default="kitchen_01", metadata={"help": "kitchen for the throughput runs"})
+    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
+    repeats: int = field(default=0, metadata={"help": "timed calls per measurement (0 = the run's own: 7, quick 2)"})
+    no_env_sweep: bool = field(default=False, metadata={"help": "skip the GLIBC_TUNABLES / 2-device processes"})
+    devices: int = field(default=0, metadata={"help": "host devices for the main run (0 = one per core)"})
+    one_off_all: bool = field(default=False, metadata={
+        "help": "build every built-in kitchen at 32 px for the one-off table"})
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
-    ap.add_argument("--kitchen", default="kitchen_01", help="kitchen for the throughput runs")
-    ap.add_argument("--out", default=str(DEFAULT_OUT))
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--no-env-sweep", action="store_true", help="skip the GLIBC_TUNABLES / 2-device processes")
-    ap.add_argument("--devices", type=int, default=0, help="host devices for the main run (0 = one per core)")
-    ap.add_argument("--one-off-all", action="store_true", help="build every built-in kitchen at 32 px for the one-off table")
-    ap.add_argument("--variant-child", default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-
-    if args.variant_child:
-        Path(args.variant_child).write_text(json.dumps(env_variant_run(args)))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == [VARIANT_CHILD]:  # a child of env_sweep: its JSON to PATH, no table
+        args = Options(**parse_kv(argv[2:], Options))
+        Path(argv[1]).write_text(json.dumps(env_variant_run(args)))
         return 0
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
 
+
+def _run(args: Options) -> int:
     cfg = dict(QUICK if args.quick else FULL)
     if args.repeats:
         cfg["repeats"] = args.repeats
@@ -367,12 +380,12 @@ def print_table(result: dict) -> None:
 
 
 if __name__ == "__main__":
-    if "--variant-child" not in sys.argv:  # the env-variant children run with the env they are given
+    if VARIANT_CHILD not in sys.argv:  # the env-variant children run with the env they are given
         if str(ROOT.parent) not in sys.path:  # run as a script: `benchmarks.*` must import
             sys.path.insert(0, str(ROOT.parent))
         from benchmarks.common import devices_arg
         from gtajax.cli import reexec_with_hugepages
 
-        # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (--devices)
+        # as `python -m gtajax.train` runs: huge-page malloc and one XLA host device per core (devices=N)
         reexec_with_hugepages(devices_arg(sys.argv[1:]))
     sys.exit(main())

@@ -14,15 +14,15 @@ fresh process, twice (its first call compiles its own reset and step; the second
 the compile cache), after the training runs warmed the bank cache: the seconds of ``make`` +
 ``reset`` inside the process, and of the whole process.
 
-    python benchmarks/bench_startup.py            # the defaults (about 3 min here)
-    python benchmarks/bench_startup.py --quick    # 16 px, 8 envs, one kitchen (smoke test)
+    python benchmarks/bench_startup.py               # the defaults (about 3 min here)
+    python benchmarks/bench_startup.py quick=true    # 16 px, 8 envs, one kitchen (smoke test)
 
 JSON -> ``benchmarks/results/startup.json``. The issue's targets: warm ≤ 15 s and cold ≤ 45 s to
 the first update, ``gymnasium.make`` ≤ 5 s warm.
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import queue
@@ -31,6 +31,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,6 +39,7 @@ if str(ROOT) not in sys.path:  # run as a script: `benchmarks.*` must import
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import machine, table, write_json  # noqa: E402
+from gtajax.cli import run_cli  # noqa: E402
 
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "startup.json"
 QUICK_TRAIN = ["num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16", "kitchens=[kitchen_06]"]
@@ -59,13 +61,14 @@ print(json.dumps({"import_s": t1 - t0, "make_s": t2 - t1, "reset_s": t3 - t2, "m
 '''
 
 
-def parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="a 16 px, 8-env, one-kitchen configuration")
-    ap.add_argument("--curriculum", default="semi25")
-    ap.add_argument("--timeout", type=float, default=900.0, help="seconds a run may take to its first update")
-    ap.add_argument("--out", default=str(DEFAULT_OUT))
-    return ap.parse_args(argv)
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "a 16 px, 8-env, one-kitchen configuration"})
+    curriculum: str = field(default="semi25", metadata={"help": "the training command's curriculum"})
+    timeout: float = field(default=900.0, metadata={"help": "seconds a run may take to its first update"})
+    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
 
 
 def _env(caches: Path) -> dict:
@@ -141,7 +144,10 @@ def time_gym(kwargs: dict, caches: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    a = parse(argv)
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(a: Options) -> int:
     # the machine's state (it drifts up to 2x within minutes here): its matmul and stream rates now
     from benchmarks.bench_machine import measure
 

@@ -1,7 +1,7 @@
 """End-to-end training throughput of gtajax.learn.trainer (env steps/s of whole PPO updates).
 
 For each (resolution, num_envs) it builds the trainer, compiles the fused update (timed apart),
-then times ``--updates`` updates and splits one update's time into
+then times ``updates`` updates and splits one update's time into
 
 - env      : a rollout of random actions (the env alone, same batch, same devices);
 - forward  : rollout with the policy minus the env-only rollout (policy forward + sampling);
@@ -20,47 +20,62 @@ of them the training reaches (FLOPs per step × steps/s ÷ matmul peak; bytes li
 fraction is of an upper bound on the traffic and may exceed 1 when the working set fits in cache.
 
     python benchmarks/bench_train.py                    # the default grid, 2 host devices
-    python benchmarks/bench_train.py --quick            # one tiny config (smoke test)
-    python benchmarks/bench_train.py --envs 1024 2048 --resolutions 32 --curriculum semi25
+    python benchmarks/bench_train.py quick=true         # one tiny config (smoke test)
+    python benchmarks/bench_train.py envs=1024,2048 resolutions=32 curriculum=semi25
 
 The process re-execs itself with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` and
-``--xla_force_host_platform_device_count=<--devices>`` (as ``python -m gtajax.train`` does).
+``--xla_force_host_platform_device_count=<devices>`` (as ``python -m gtajax.train`` does).
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
 import resource
 import sys
 import time
+from dataclasses import field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: `benchmarks.*` must import
     sys.path.insert(0, str(ROOT))
+from gtajax.cli import UserError, run_cli  # noqa: E402
+
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "train.json"
 
 
-def parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="one tiny config (16 px, 16 envs)")
-    ap.add_argument("--curriculum", default="semi25")
-    ap.add_argument("--envs", type=int, nargs="+", default=[512, 1024, 2048])
-    ap.add_argument("--resolutions", type=int, nargs="+", default=[32])
-    ap.add_argument("--num-steps", type=int, default=32)
-    ap.add_argument("--minibatch", type=int, default=0,
-                    help="samples per minibatch (0 = use --num-minibatches)")
-    ap.add_argument("--num-minibatches", type=int, default=0,
-                    help="minibatches per epoch (0 = TrainConfig's default)")
-    ap.add_argument("--updates", type=int, default=3, help="timed updates per config")
-    ap.add_argument("--devices", type=int, default=0, help="host devices (0 = one per core)")
-    ap.add_argument("--kitchens", nargs="*", default=None, help="override the split's kitchens")
-    ap.add_argument("--total-steps", type=int, default=10_000_000, help="for the projection")
-    ap.add_argument("--set", nargs="*", default=[], help="extra train config key=value")
-    ap.add_argument("--out", default=str(DEFAULT_OUT))
-    return ap.parse_args(argv)
+@dataclasses.dataclass
+class Options:
+    """The benchmark's keys (``key=value``; see ``--help``)."""
+
+    quick: bool = field(default=False, metadata={"help": "one tiny config (16 px, 16 envs)"})
+    curriculum: str = field(default="semi25", metadata={"help": "the training's curriculum"})
+    envs: list[int] = field(default_factory=lambda: [512, 1024, 2048], metadata={"help": "num_envs of the configs"})
+    resolutions: list[int] = field(default_factory=lambda: [32], metadata={"help": "resolutions of the configs"})
+    num_steps: int = field(default=32, metadata={"help": "rollout steps per update"})
+    minibatch: int = field(default=0, metadata={"help": "samples per minibatch (0 = use num_minibatches)"})
+    num_minibatches: int = field(default=0, metadata={"help": "minibatches per epoch (0 = TrainConfig's default)"})
+    updates: int = field(default=3, metadata={"help": "timed updates per config"})
+    devices: int = field(default=0, metadata={"help": "host devices (0 = one per core)"})
+    kitchens: list[str] = field(default_factory=list, metadata={"help": "override the split's kitchens"})
+    total_steps: int = field(default=10_000_000, metadata={"help": "for the projection"})
+    set: str = field(default="", metadata={
+        "help": "extra train config key=value, comma separated (set=lr=1e-3,backbone=[128,128])"})
+    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
+
+
+def train_overrides(text: str) -> list[str]:
+    """``set=``'s ``key=value`` items: split at the commas that start a new ``key=`` (a list value,
+    ``backbone=[128,128]``, keeps its own commas)."""
+    items: list[str] = []
+    for piece in text.split(","):
+        if "=" in piece.split("[", 1)[0] or not items:
+            items.append(piece)
+        else:
+            items[-1] += "," + piece
+    return [x for x in items if x.strip()]
 
 
 def peak_rss_mb():
@@ -83,7 +98,7 @@ def bench_one(args, resolution, num_envs):
           f"num_minibatches={M}", f"resolution={resolution}", f"total_steps={args.total_steps}", "out=/dev/null"]
     if args.kitchens:
         dl.append("kitchens=[" + ",".join(args.kitchens) + "]")
-    dl += list(args.set)
+    dl += train_overrides(args.set)
     cfg = parse_config(dl)
     t0 = time.perf_counter()
     tr = T.make_train(cfg)
@@ -235,9 +250,13 @@ def ceiling(results, quick: bool) -> dict:
     return m
 
 
-def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parse(argv)
+def main(argv=None) -> int:
+    return run_cli(__doc__, Options, argv, lambda a: _run(Options(**a)))
+
+
+def _run(args: Options) -> int:
+    if not args.envs or not args.resolutions:
+        raise UserError("envs= and resolutions= need at least one value each")
     if args.quick:
         args.envs, args.resolutions, args.num_steps, args.updates = [16], [16], 8, 2
         args.kitchens = args.kitchens or ["kitchen_06"]
@@ -290,7 +309,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from benchmarks.common import devices_arg
     from gtajax.cli import reexec_with_hugepages
 
-    reexec_with_hugepages(parse(sys.argv[1:]).devices)  # as python -m gtajax.train runs
+    reexec_with_hugepages(devices_arg(sys.argv[1:]))  # as python -m gtajax.train runs
     sys.exit(main())

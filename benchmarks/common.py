@@ -24,14 +24,19 @@ def ensure_hugepages() -> None:
 
 
 def devices_arg(argv) -> int:
-    """``--devices N`` (or ``--devices=N``) of a benchmark's command line, read before its parser
-    runs (the device count must be set before XLA starts); 0 when absent = one per core."""
-    for i, a in enumerate(argv):
-        if a == "--devices" and i + 1 < len(argv):
-            return int(argv[i + 1])
-        if a.startswith("--devices="):
-            return int(a.split("=", 1)[1])
-    return 0
+    """``devices=N`` of a benchmark's command line (the last one given, as the command reads it),
+    read before the command parses its arguments: the device count must be set before XLA starts.
+    0 when absent or not an integer (the command's own parse then names the mistake) = one per core."""
+    from gtajax.cli import UserError, parse_value
+
+    n = 0
+    for a in argv:
+        if a.startswith("devices="):
+            try:
+                n = parse_value("devices", a.split("=", 1)[1], int)
+            except UserError:
+                n = 0
+    return n
 
 
 def timeit(fn, repeats: int = 5) -> float:

@@ -45,18 +45,18 @@ TRAIN_RUNS = ((1, "train_1dev"), (2, "train"))
 def _commands(name: str, quick: bool, out: Path) -> list[tuple[str, list[str]]]:
     """``[(label, argv)]``: the processes benchmark ``name`` runs (train: one per device count)."""
     py = [sys.executable, "-m", f"benchmarks.bench_{name}"]
-    q = ["--quick"] if quick else []
+    q = ["quick=true"] if quick else []
     if name == "startup":
-        return [(name, py + q + ["--out", str(out / f"{name}.json")])]
+        return [(name, py + q + [f"out={out / f'{name}.json'}"])]
     if name in ("machine", "peers"):
-        return [(name, py + q + ["--out", str(out)])]
+        return [(name, py + q + [f"out={out}"])]
     if name == "train":  # the default configuration (bench_train's own default sweeps 512–2048 envs)
-        envs = [] if quick else ["--envs", str(TrainConfig().num_envs)]
-        return [(label, py + q + envs + ["--devices", str(n), "--out", str(out / f"{label}.json")])
+        envs = [] if quick else [f"envs={TrainConfig().num_envs}"]
+        return [(label, py + q + envs + [f"devices={n}", f"out={out / f'{label}.json'}"])
                 for n, label in TRAIN_RUNS]
     if name == "render" and not quick:  # env throughput is bench_env's; its process variants are opt-in
-        return [(name, py + ["--no-env-sweep", "--out", str(out / f"{name}.json")])]
-    return [(name, py + q + ["--out", str(out / f"{name}.json")])]
+        return [(name, py + ["no_env_sweep=true", f"out={out / f'{name}.json'}"])]
+    return [(name, py + q + [f"out={out / f'{name}.json'}"])]
 
 
 def _config_key(r: dict) -> tuple:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_env.py"
@@ -16,6 +17,7 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_env.py"
 def _load_bench():
     spec = importlib.util.spec_from_file_location("bench_env", BENCH)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses (the key=value spec) look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -27,7 +29,7 @@ def _positive(x):
 def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
     bench = _load_bench()
     out = tmp_path / "env.json"
-    assert bench.main(["--quick", "--out", str(out)]) == 0
+    assert bench.main(["quick=true", f"out={out}"]) == 0
     r = json.loads(out.read_text())
     cfg = bench.QUICK
     assert r["benchmark"] == "env" and r["quick"] is True

@@ -28,19 +28,40 @@ def _train_result(devices, sps, num_envs=16):
                         "train_bytes_fraction": 3.5e6 * sps / 1e9 / 10}}
 
 
+def _keys(argv: list[str]) -> dict[str, str]:
+    """The ``key=value`` arguments of a benchmark's command line (after ``python -m module``)."""
+    assert argv[1] == "-m" and all("=" in a for a in argv[3:]), argv
+    return dict(a.split("=", 1) for a in argv[3:])
+
+
 def test_train_runs_at_one_and_two_devices(tmp_path):
     cmds = _commands("train", True, tmp_path)
     assert [label for label, _ in cmds] == ["train_1dev", "train"]
     for (label, argv), n in zip(cmds, (1, 2)):
-        assert argv[argv.index("--devices") + 1] == str(n) and argv[argv.index("--out") + 1].endswith(f"{label}.json")
-        assert "--quick" in argv
+        kv = _keys(argv)
+        assert kv["devices"] == str(n) and kv["out"].endswith(f"{label}.json") and kv["quick"] == "true"
     # the full suite: train at the default configuration only; render without its env processes
     from gtajax.learn.trainer import TrainConfig
 
     for _, argv in _commands("train", False, tmp_path):
-        assert "--quick" not in argv and argv[argv.index("--envs") + 1] == str(TrainConfig().num_envs)
+        kv = _keys(argv)
+        assert "quick" not in kv and kv["envs"] == str(TrainConfig().num_envs)
     ((_, argv),) = _commands("render", False, tmp_path)
-    assert "--no-env-sweep" in argv
+    assert _keys(argv)["no_env_sweep"] == "true"
+
+
+def test_every_command_parses_as_its_benchmark_reads_it(tmp_path):
+    """The suite's command lines are ``key=value`` arguments that each benchmark's spec accepts."""
+    import importlib
+
+    from benchmarks.run import ORDER
+    from gtajax.cli import parse_args
+
+    for quick in (True, False):
+        for name in ORDER:
+            for _, argv in _commands(name, quick, tmp_path):
+                spec = importlib.import_module(f"benchmarks.bench_{name}").Options
+                parse_args(argv[3:], spec)  # raises UserError on a key the benchmark does not have
 
 
 def test_summary_scaling_and_limits(tmp_path):
@@ -73,7 +94,7 @@ def test_summary_scaling_and_limits(tmp_path):
 
 def test_summary_reads_the_startup_benchmark(tmp_path):
     ((label, argv),) = _commands("startup", False, tmp_path)
-    assert label == "startup" and argv[2] == "benchmarks.bench_startup" and "--quick" not in argv
+    assert label == "startup" and argv[2] == "benchmarks.bench_startup" and "quick" not in _keys(argv)
     (tmp_path / "startup.json").write_text(json.dumps({
         "command": "python -m gtajax.train curriculum=semi25",
         "train": [{"run": "cold", "first_line": 0.4, "first_update": 40.0},
@@ -123,3 +144,36 @@ def test_quick_run_of_cheap_benchmarks(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["quick"] is True and [t["benchmark"] for t in summary["timings"]] == ["machine", "peers"]
     assert json.loads((tmp_path / "machine.json").read_text())["matmul_gflops"] > 0
+
+
+BENCHES = ("env", "render", "train", "peers", "machine", "policy", "startup")
+
+
+def test_benchmarks_speak_key_value(capsys):
+    """Every benchmark: ``--help`` prints its doc and key table; a bad argument is one line, exit 2."""
+    import importlib
+
+    import pytest
+
+    for name in BENCHES:
+        mod = importlib.import_module(f"benchmarks.bench_{name}")
+        assert mod.main(["--help"]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith(mod.__doc__.rstrip()[:40]) and "keys (key=value; lists as a,b):" in out
+        for bad in (["nope=1"], ["--quick"], ["quick=maybe"]):
+            with pytest.raises(SystemExit) as e:
+                mod.main(bad)
+            err = capsys.readouterr().err
+            assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, (name, bad, err)
+
+
+def test_devices_arg_and_train_overrides():
+    from benchmarks.bench_train import train_overrides
+    from benchmarks.common import devices_arg
+
+    assert devices_arg(["quick=true", "devices=1"]) == 1 and devices_arg(["quick=true"]) == 0
+    assert devices_arg(["devices=2", "devices=1"]) == 1  # the last one, as the command reads it
+    assert devices_arg(["devices=x"]) == 0 and devices_arg(["--devices", "2"]) == 0  # the parse names these
+    assert train_overrides("") == []
+    assert train_overrides("lr=1e-3,backbone=[128,128],update_epochs=2") == \
+        ["lr=1e-3", "backbone=[128,128]", "update_epochs=2"]

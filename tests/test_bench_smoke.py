@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_render.py"
@@ -16,6 +17,7 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_render.py"
 def _load_bench():
     spec = importlib.util.spec_from_file_location("bench_render", BENCH)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses (the key=value spec) look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -23,7 +25,7 @@ def _load_bench():
 def test_bench_render_quick_writes_valid_json(tmp_path, capsys):
     bench = _load_bench()
     out = tmp_path / "render.json"
-    assert bench.main(["--quick", "--out", str(out)]) == 0
+    assert bench.main(["quick=true", f"out={out}"]) == 0
     result = json.loads(out.read_text())
     assert result["benchmark"] == "render" and result["quick"] is True
     assert result["objects"] == 7

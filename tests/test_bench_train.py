@@ -23,9 +23,9 @@ def _positive(x):
 
 def test_bench_train_quick_writes_the_limit(tmp_path):
     out = tmp_path / "train.json"
-    env = dict(os.environ, GTAJAX_NO_REEXEC="1")  # no re-exec; --devices still applies
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_train.py"), "--quick", "--devices", "2",
-                        "--out", str(out)], env=env, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    env = dict(os.environ, GTAJAX_NO_REEXEC="1")  # no re-exec; devices= still applies
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_train.py"), "quick=true", "devices=2",
+                        f"out={out}"], env=env, capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads(out.read_text())
     assert doc["benchmark"] == "train" and doc["quick"] is True and len(doc["devices"]) == 2
