@@ -40,7 +40,6 @@ import resource
 import statistics
 import sys
 import time
-from dataclasses import field
 from pathlib import Path
 
 import jax
@@ -48,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.atomic import write_text
-from gtajax.cli import run_cli
+from gtajax.cli import option, run_cli
 
 ROOT = Path(__file__).resolve().parent
 REPO = ROOT.parent
@@ -329,11 +328,10 @@ def _row(label, r):
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "tiny smoke run"})
-    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
-    repeats: int = field(default=0, metadata={"help": "timed calls per measurement (0 = the run's own: 3, quick 2)"})
-    devices: int = field(default=0, metadata={
-        "help": "XLA host devices the jax scan is split over (0 = one per core; set at start-up)"})
+    quick: bool = option(False, "tiny smoke run")
+    out: str = option(str(DEFAULT_OUT), "JSON output path")
+    repeats: int = option(0, "timed calls per measurement (0 = the run's own: 3, quick 2)")
+    devices: int = option(0, "XLA host devices the jax scan is split over (0 = one per core; set at start-up)")
 
 
 def main(argv=None) -> int:

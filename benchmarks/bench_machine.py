@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from dataclasses import field
 
 from benchmarks.common import ensure_hugepages, machine, timeit, write_json
-from gtajax.cli import run_cli
+from gtajax.cli import option, run_cli
 
 
 def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) -> dict:
@@ -75,8 +74,8 @@ def run(n: int = 2048, mem_mb: int = 512, repeats: int = 5, out_dir=None) -> dic
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "small sizes (a 512 matmul, a 32 MB stream): a smoke run"})
-    out: str = field(default="", metadata={"help": "results folder (default benchmarks/results)"})
+    quick: bool = option(False, "small sizes (a 512 matmul, a 32 MB stream): a smoke run")
+    out: str = option("", "results folder (default benchmarks/results)")
 
 
 def main(argv=None) -> int:

@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from dataclasses import field
 
 from benchmarks.common import ensure_hugepages, machine, table, timeit, write_json
-from gtajax.cli import run_cli
+from gtajax.cli import option, run_cli
 
 STEPS = 64
 
@@ -144,8 +143,8 @@ def _ratios(rows: list[dict]) -> dict:
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "tiny sizes (a smoke run)"})
-    out: str = field(default="", metadata={"help": "results folder (default benchmarks/results)"})
+    quick: bool = option(False, "tiny sizes (a smoke run)")
+    out: str = option("", "results folder (default benchmarks/results)")
 
 
 def main(argv=None) -> int:

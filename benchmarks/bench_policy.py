@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gtajax.cli import UserError, run_cli
+from gtajax.cli import UserError, option, run_cli
 from gtajax.learn.adam import adam_init, adam_update, clip_by_global_norm
 from gtajax.learn.policy import PolicyConfig, apply_policy, init_policy, initial_hidden, num_params, percept
 from gtajax.learn.ppo import PPOLossConfig, make_ppo_loss
@@ -127,13 +127,11 @@ def bench(cfg: PolicyConfig, batch: int, repeats: int):
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    batches: list[int] = field(default_factory=lambda: [1024, 4096], metadata={"help": "batch sizes (samples)"})
-    sizes: list[int] = field(default_factory=lambda: [16, 32], metadata={
-        "help": "frame sizes with a frozen encoder (shipped: 16, 32; others: python -m gtajax.pretrain)"})
-    repeats: int = field(default=7, metadata={"help": "timed calls per measurement"})
-    variants: bool = field(default=False, metadata={"help": "also benchmark alternative sizes"})
-    out: str = field(default=os.path.join(os.path.dirname(__file__), "results", "policy.json"),
-                     metadata={"help": "JSON output path"})
+    batches: list[int] = option([1024, 4096], "batch sizes (samples)")
+    sizes: list[int] = option([16, 32], "frame sizes with a frozen encoder (shipped: 16, 32; others: python -m gtajax.pretrain)")
+    repeats: int = option(7, "timed calls per measurement")
+    variants: bool = option(False, "also benchmark alternative sizes")
+    out: str = option(os.path.join(os.path.dirname(__file__), "results", "policy.json"), "JSON output path")
 
 
 def main(argv=None) -> int:

@@ -31,14 +31,13 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import field
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gtajax.cli import parse_kv, run_cli
+from gtajax.cli import option, parse_kv, run_cli
 from gtajax.render import camera
 from gtajax.render.frame import compose_objects, packed_view, ray_tables, static_cached, static_direct
 from gtajax.render.objects import compose
@@ -266,14 +265,13 @@ def env_sweep(args) -> dict:
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "tiny sizes: a smoke test, not a measurement"})
-    kitchen: str = field(default="kitchen_01", metadata={"help": "kitchen for the throughput runs"})
-    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
-    repeats: int = field(default=0, metadata={"help": "timed calls per measurement (0 = the run's own: 7, quick 2)"})
-    no_env_sweep: bool = field(default=False, metadata={"help": "skip the GLIBC_TUNABLES / 2-device processes"})
-    devices: int = field(default=0, metadata={"help": "host devices for the main run (0 = one per core)"})
-    one_off_all: bool = field(default=False, metadata={
-        "help": "build every built-in kitchen at 32 px for the one-off table"})
+    quick: bool = option(False, "tiny sizes: a smoke test, not a measurement")
+    kitchen: str = option("kitchen_01", "kitchen for the throughput runs")
+    out: str = option(str(DEFAULT_OUT), "JSON output path")
+    repeats: int = option(0, "timed calls per measurement (0 = the run's own: 7, quick 2)")
+    no_env_sweep: bool = option(False, "skip the GLIBC_TUNABLES / 2-device processes")
+    devices: int = option(0, "host devices for the main run (0 = one per core)")
+    one_off_all: bool = option(False, "build every built-in kitchen at 32 px for the one-off table")
 
 
 def main(argv=None) -> int:

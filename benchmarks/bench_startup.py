@@ -31,7 +31,6 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +38,7 @@ if str(ROOT) not in sys.path:  # run as a script: `benchmarks.*` must import
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import machine, table, write_json  # noqa: E402
-from gtajax.cli import run_cli  # noqa: E402
+from gtajax.cli import option, run_cli  # noqa: E402
 
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "startup.json"
 QUICK_TRAIN = ["num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16", "kitchens=[kitchen_06]"]
@@ -65,10 +64,10 @@ print(json.dumps({"import_s": t1 - t0, "make_s": t2 - t1, "reset_s": t3 - t2, "m
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "a 16 px, 8-env, one-kitchen configuration"})
-    curriculum: str = field(default="semi25", metadata={"help": "the training command's curriculum"})
-    timeout: float = field(default=900.0, metadata={"help": "seconds a run may take to its first update"})
-    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
+    quick: bool = option(False, "a 16 px, 8-env, one-kitchen configuration")
+    curriculum: str = option("semi25", "the training command's curriculum")
+    timeout: float = option(900.0, "seconds a run may take to its first update")
+    out: str = option(str(DEFAULT_OUT), "JSON output path")
 
 
 def _env(caches: Path) -> dict:

@@ -41,7 +41,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: `benchmarks.*` must import
     sys.path.insert(0, str(ROOT))
-from gtajax.cli import UserError, run_cli  # noqa: E402
+from gtajax.cli import UserError, option, run_cli  # noqa: E402
 
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "train.json"
 
@@ -50,20 +50,19 @@ DEFAULT_OUT = ROOT / "benchmarks" / "results" / "train.json"
 class Options:
     """The benchmark's keys (``key=value``; see ``--help``)."""
 
-    quick: bool = field(default=False, metadata={"help": "one tiny config (16 px, 16 envs)"})
-    curriculum: str = field(default="semi25", metadata={"help": "the training's curriculum"})
-    envs: list[int] = field(default_factory=lambda: [512, 1024, 2048], metadata={"help": "num_envs of the configs"})
-    resolutions: list[int] = field(default_factory=lambda: [32], metadata={"help": "resolutions of the configs"})
-    num_steps: int = field(default=32, metadata={"help": "rollout steps per update"})
-    minibatch: int = field(default=0, metadata={"help": "samples per minibatch (0 = use num_minibatches)"})
-    num_minibatches: int = field(default=0, metadata={"help": "minibatches per epoch (0 = TrainConfig's default)"})
-    updates: int = field(default=3, metadata={"help": "timed updates per config"})
-    devices: int = field(default=0, metadata={"help": "host devices (0 = one per core)"})
-    kitchens: list[str] = field(default_factory=list, metadata={"help": "override the split's kitchens"})
-    total_steps: int = field(default=10_000_000, metadata={"help": "for the projection"})
-    set: str = field(default="", metadata={
-        "help": "extra train config key=value, comma separated (set=lr=1e-3,backbone=[128,128])"})
-    out: str = field(default=str(DEFAULT_OUT), metadata={"help": "JSON output path"})
+    quick: bool = option(False, "one tiny config (16 px, 16 envs)")
+    curriculum: str = option("semi25", "the training's curriculum")
+    envs: list[int] = option([512, 1024, 2048], "num_envs of the configs")
+    resolutions: list[int] = option([32], "resolutions of the configs")
+    num_steps: int = option(32, "rollout steps per update")
+    minibatch: int = option(0, "samples per minibatch (0 = use num_minibatches)")
+    num_minibatches: int = option(0, "minibatches per epoch (0 = TrainConfig's default)")
+    updates: int = option(3, "timed updates per config")
+    devices: int = option(0, "host devices (0 = one per core)")
+    kitchens: list[str] = option([], "override the split's kitchens")
+    total_steps: int = option(10_000_000, "for the projection")
+    set: str = option("", "extra train config key=value, comma separated (set=lr=1e-3,backbone=[128,128])")
+    out: str = option(str(DEFAULT_OUT), "JSON output path")
 
 
 def train_overrides(text: str) -> list[str]:
