@@ -6,8 +6,9 @@ module; the recordings made with it are module fixtures too.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import glob
+import json
 import os
 import re
 import subprocess
@@ -21,7 +22,8 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from gtajax import replay  # noqa: E402
+from gtajax.replay import command, curves, episode, log, policies, record, recording, surface  # noqa: E402
+from gtajax.replay.__main__ import ReplayArgs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RES = 32
@@ -85,14 +87,14 @@ def env():
 @pytest.fixture(scope="module")
 def random_rec(env, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("replay") / "random.rrd")
-    rows = replay.record_replay(env, replay.RandomPolicy(env.num_actions), out, episodes=3, seed=0)
+    rows = record.record_replay(env, policies.RandomPolicy(env.num_actions), out, episodes=3, seed=0)
     return out, rows, Rrd(out)
 
 
 @pytest.fixture(scope="module")
 def scripted_rec(env, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("replay") / "scripted.rrd")
-    rows = replay.record_replay(env, replay.ScriptedPolicy(env.scenes[0], env.num_actions), out, episodes=2, seed=1)
+    rows = record.record_replay(env, policies.ScriptedPolicy(env.scenes[0], env.num_actions), out, episodes=2, seed=1)
     return out, rows, Rrd(out)
 
 
@@ -144,7 +146,7 @@ def _replay_env(env, key, actions):
 
     params = env.default_params()
     k_reset, k_steps = jax.random.split(key)
-    obs, state, _ = replay.start_episode(env, params, k_reset)
+    obs, state, _ = episode.start_episode(env, params, k_reset)
     states, infos = [state], []
     for t, a in enumerate(actions):
         k_env = jax.random.split(jax.random.fold_in(k_steps, t))[1]
@@ -182,15 +184,15 @@ def test_phi_colours_follow_the_env(which, random_rec, scripted_rec, env):
         p = f"/episode_{e}"
         actions = _logged_actions(r, p)
         assert len(actions) == row["length"]
-        states, infos = _replay_env(env, replay.episode_key(seed, e), actions)
+        states, infos = _replay_env(env, episode.episode_key(seed, e), actions)
         logged = [rgba(c)[:, :3] for c in r.values(f"{p}/phi", "Points3D:colors")]
         lams = r.values(f"{p}/lambda", "Scalars:scalars")
         for t in range(len(actions)):  # every step but the last: the env's own Φ
             phi = np.asarray(states[t].phi[0, :n])
-            np.testing.assert_array_equal(logged[t], replay.phi_colours(phi), err_msg=f"episode {e} step {t}")
+            np.testing.assert_array_equal(logged[t], log.phi_colours(phi), err_msg=f"episode {e} step {t}")
             want = float(np.asarray(infos[t - 1]["lambda_after"])[0]) if t else float(states[0].lambda0[0])
             assert lams[t][0] == pytest.approx(want, abs=1e-4)
-        # the last step: the env auto-reset; recompute Φ as docs/design.md §4 from its inputs
+        # the last step (its terminal view): recompute Φ as docs/design.md §4 from its inputs
         last, info = states[-2], infos[-1]
         cell, yaw, pitch = (int(np.asarray(info[k])[0]) for k in ("cell", "yaw", "pitch"))
         pose = (cell * 4 + yaw) * 4 + pitch
@@ -199,7 +201,7 @@ def test_phi_colours_follow_the_env(which, random_rec, scripted_rec, env):
         kind = np.asarray(info["action_kind"])[0]
         ts = int(np.asarray(last.placement.slot)[0, int(last.target[0])])
         phi_end = np.asarray(unc.update(last.phi[0, :n], kind, vis, psi, ts, vis[ts], np.ones(n, bool)))
-        np.testing.assert_array_equal(logged[-1], replay.phi_colours(phi_end))
+        np.testing.assert_array_equal(logged[-1], log.phi_colours(phi_end))
         lam_end = float(np.asarray(info["lambda_after"])[0])
         assert lams[-1][0] == pytest.approx(lam_end, abs=1e-4)
         assert float(phi_end.sum() - phi_end.max()) == pytest.approx(lam_end, abs=1e-4)
@@ -227,11 +229,12 @@ def test_scripted_oracle_succeeds_and_asks(scripted_rec):
 
 def test_size_bound_of_a_500_step_episode(env, tmp_path):
     out = str(tmp_path / "wander.rrd")
-    rows = replay.record_replay(env, replay.RandomPolicy(env.num_actions, include_stop=False), out, episodes=1, seed=3)
+    wander = policies.RandomPolicy(env.num_actions, include_stop=False)
+    rows = record.record_replay(env, wander, out, episodes=1, seed=3)
     assert rows[0]["length"] == 500
     size = os.path.getsize(out)
-    print(f"500-step episode at {RES} px: {size} bytes (bound {replay.size_bound(500, RES)})")
-    assert size < replay.size_bound(500, RES)
+    print(f"500-step episode at {RES} px: {size} bytes (bound {record.size_bound(500, RES)})")
+    assert size < record.size_bound(500, RES)
     r = Rrd(out)
     assert r.steps("/episode_0/camera/rgb", "EncodedImage:blob") == list(range(501))
     assert not glob.glob(out + ".tmp*")  # the temporary file became the replay
@@ -239,9 +242,9 @@ def test_size_bound_of_a_500_step_episode(env, tmp_path):
 
 # --------------------------------------------------------------------------------------------- units
 def test_phi_ramp():
-    c = replay.phi_colours([0.0, 0.5, 1.0, -1.0, 2.0])
-    np.testing.assert_array_equal(c[0], replay.PHI_RAMP[0, 1:])
-    np.testing.assert_array_equal(c[2], replay.PHI_RAMP[-1, 1:])
+    c = log.phi_colours([0.0, 0.5, 1.0, -1.0, 2.0])
+    np.testing.assert_array_equal(c[0], log.PHI_RAMP[0, 1:])
+    np.testing.assert_array_equal(c[2], log.PHI_RAMP[-1, 1:])
     np.testing.assert_array_equal(c[3], c[0])
     np.testing.assert_array_equal(c[4], c[2])
     assert c.dtype == np.uint8 and c.shape == (5, 3)
@@ -251,8 +254,8 @@ def test_surface_boxes_cover_the_surface_exactly():
     from gtajax.world.kitchen import load_kitchen
 
     v = load_kitchen("kitchen_01").voxels
-    surf = replay.surface_voxels(v)
-    mins, sizes, mat = replay.surface_boxes(v)
+    surf = surface.surface_voxels(v)
+    mins, sizes, mat = surface.surface_boxes(v)
     assert len(mins) < surf.sum() / 10
     cover = np.zeros(v.grid.shape, np.int32)
     lo = np.round((mins - v.origin) / v.voxel).astype(int)
@@ -275,7 +278,7 @@ def test_metrics_curves(tmp_path):
     ]
     (run / "metrics.jsonl").write_text("\n".join(x if isinstance(x, str) else json.dumps(x) for x in lines) + "\n\n")
     out = str(tmp_path / "curves.rrd")
-    logged, skipped = replay.record_metrics(run, out)
+    logged, skipped = curves.record_metrics(run, out)
     assert (logged, skipped) == (3, 2)
     r = Rrd(out, timeline="env_steps")
     assert r.steps("/metrics/SR", "Scalars:scalars") == [0, 1000, 2000]
@@ -290,17 +293,17 @@ def test_load_policy_error_paths(tmp_path):
     from gtajax.cli import UserError
 
     with pytest.raises(UserError, match="does not exist"):
-        replay.load_policy(tmp_path / "nope")
+        policies.load_policy(tmp_path / "nope")
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "metrics.jsonl").write_text("{}\n")
     with pytest.raises(UserError, match=f"run folder {empty} has no checkpoint$"):
-        replay.load_policy(empty)
+        policies.load_policy(empty)
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(UserError, match=f"run folder {junk} has no checkpoint"):
-        replay.load_policy(junk)
+        policies.load_policy(junk)
 
 
 # --------------------------------------------------------------------------------------------- command line
@@ -338,11 +341,12 @@ def test_bad_input_one_line_exit_2(tmp_path):
 def test_other_feedback_modes(feedback, tmp_path):
     """binary → Scalars (−1 off-Ask, 1 at the oracle's Ask: the target is in view); language →
     the sentence as a TextLog every step, the teacher's sentence at the Ask."""
-    a = dict(replay.DEFAULTS, kitchen="kitchen_01", object="Bowl", feedback=feedback, resolution=16, max_steps=60)
-    env, policy = replay.build(a)
-    assert isinstance(policy, replay.ScriptedPolicy) and env.config.info_classes
+    a = dataclasses.asdict(ReplayArgs(kitchen="kitchen_01", object="Bowl", feedback=feedback, resolution=16,
+                                       max_steps=60))
+    env, policy = command.build(a)
+    assert isinstance(policy, policies.ScriptedPolicy) and env.config.info_classes
     out = str(tmp_path / f"{feedback}.rrd")
-    rows = replay.record_replay(env, policy, out, episodes=1, seed=2)
+    rows = record.record_replay(env, policy, out, episodes=1, seed=2)
     r = Rrd(out)
     n = rows[0]["length"] + 1
     acts = r.texts("/episode_0/actions")
@@ -365,19 +369,19 @@ def test_binary_feedback_is_logged_as_a_scalar(tmp_path):
     from types import SimpleNamespace
 
     binary_env = SimpleNamespace(config=SimpleNamespace(feedback="binary"))
-    assert replay._feedback(binary_env, {"feedback": np.float32(-1)}) == -1.0
+    assert episode.feedback_of(binary_env, {"feedback": np.float32(-1)}) == -1.0
     scene = SimpleNamespace(cams=np.zeros((2, 3), np.float32))
     out = str(tmp_path / "b.rrd")
-    rec = replay._open_recording(out, "test")
+    rec = recording.open_recording(out, "test")
     z = np.zeros((4, 4), np.uint8)
     for t, v in enumerate([-1.0, 1.0, -1.0]):
         info = None if t == 0 else {"dlambda": 0.0, "asked": t == 1, "ask_consecutive": False, "ask_vapid": True,
                                     "ask_insignificant": False}
-        r = replay.StepRecord(t, None if t == 0 else (6 if t == 1 else 1), np.zeros((4, 4, 3), np.uint8),
-                              np.zeros((4, 4), np.float32), z, v, np.ones(3, np.float32), 2.0, 0, 0, 1, False, info,
-                              None, None)
-        replay.log_step(rec, "episode_0", r, scene, [])
-    replay._close_recording(rec)
+        r = episode.StepRecord(t, None if t == 0 else (6 if t == 1 else 1), np.zeros((4, 4, 3), np.uint8),
+                               np.zeros((4, 4), np.float32), z, v, np.ones(3, np.float32), 2.0, 0, 0, 1, False, info,
+                               None, None)
+        log.log_step(rec, "episode_0", r, scene, [])
+    recording.close_recording(rec)
     got = Rrd(out)
     assert [v[0] for v in got.values("/episode_0/feedback/value", "Scalars:scalars")] == [-1.0, 1.0, -1.0]
     assert got.texts("/episode_0/actions")[0].startswith("1 Ask [vapid]")

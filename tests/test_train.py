@@ -623,7 +623,7 @@ def test_non_finite_checkpoints_are_refused_and_divergence_stops(run_a, tmp_path
     from gtajax import checkpoint as C
     from gtajax.cli import UserError
     from gtajax.evaluate import load_run
-    from gtajax.replay import load_policy
+    from gtajax.replay.policies import load_policy
     from gtajax.train import main
 
     d, name = _nan_run(run_a, tmp_path / "nan")
