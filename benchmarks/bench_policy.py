@@ -21,7 +21,6 @@ import os
 import platform
 import sys
 import time
-from dataclasses import field
 
 import jax
 import jax.numpy as jnp

@@ -35,7 +35,6 @@ import platform
 import resource
 import sys
 import time
-from dataclasses import field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]

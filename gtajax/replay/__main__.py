@@ -29,37 +29,33 @@ import os
 import shutil
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from gtajax import progress
-from gtajax.cli import run_cli
+from gtajax.cli import option, run_cli
 from gtajax.replay.checks import check_episode_args, check_out, metrics_file
-
-
-def _key(default, help: str):  # noqa: A002 - a key's help, as gtajax.learn.trainer._f
-    return field(default=default, metadata={"help": help})
 
 
 @dataclass
 class ReplayArgs:
     """The command's keys (``--help`` prints this table)."""
 
-    run: str = _key("", "a run folder; its checkpoint's policy acts (not with policy)")
-    policy: str = _key("", "scripted (the default), random or wander; only without run")
-    kitchen: str = _key("", "a built-in kitchen name or a kitchen .json file (default: the split's first)")
-    object: str = _key("Apple", "the target category")
-    split: str = _key("both_seen", "the split, for the default kitchen (train/test aliases too)")
-    feedback: str = _key("segmentation", "none | segmentation | binary | noisy | language")
-    teacher: float = _key(1.0, "η: the probability that the teacher is present for an episode")
-    resolution: int = _key(64, "image side in pixels (the env is built at this resolution)")
-    episodes: int = _key(3, "number of episodes")
-    seed: int = _key(0, "episode i uses the key episode_key(seed, i); the host policies default_rng(seed)")
-    max_steps: int = _key(500, "episode length limit")
-    out: str = _key("", "the file to write (default replay.rrd, or curves.rrd with metrics)")
-    spawn: bool = _key(False, "open the viewer on the file afterwards, where one can run")
-    metrics: str = _key("", "a run folder (its metrics.jsonl) or a .jsonl file: record training curves")
+    run: str = option("", "a run folder; its checkpoint's policy acts (not with policy)")
+    policy: str = option("", "scripted (the default), random or wander; only without run")
+    kitchen: str = option("", "a built-in kitchen name or a kitchen .json file (default: the split's first)")
+    object: str = option("Apple", "the target category")
+    split: str = option("both_seen", "the split, for the default kitchen (train/test aliases too)")
+    feedback: str = option("segmentation", "none | segmentation | binary | noisy | language")
+    teacher: float = option(1.0, "η: the probability that the teacher is present for an episode")
+    resolution: int = option(64, "image side in pixels (the env is built at this resolution)")
+    episodes: int = option(3, "number of episodes")
+    seed: int = option(0, "episode i uses the key episode_key(seed, i); the host policies default_rng(seed)")
+    max_steps: int = option(500, "episode length limit")
+    out: str = option("", "the file to write (default replay.rrd, or curves.rrd with metrics)")
+    spawn: bool = option(False, "open the viewer on the file afterwards, where one can run")
+    metrics: str = option("", "a run folder (its metrics.jsonl) or a .jsonl file: record training curves")
 
 
 def main(argv: list[str]) -> int:
