@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import subprocess
 import sys
+import tempfile
 import textwrap
 import typing
 
@@ -195,8 +197,6 @@ def check_writable(folder: str, what: str) -> None:
     it does not exist yet, in its nearest existing ancestor (where it would be made).  A real
     probe file (created and removed), so read-only mounts and root alike are judged right.
     ``what`` names the setting in the message (e.g. ``"out='runs/x'"``)."""
-    import tempfile
-
     p = os.path.abspath(folder or ".")
     while not os.path.exists(p):
         parent = os.path.dirname(p)
@@ -248,8 +248,6 @@ def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> No
 
 def git_commit() -> str:
     """Short hash of the checkout gtajax runs from ('' outside a git checkout): results name it."""
-    import subprocess
-
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()

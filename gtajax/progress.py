@@ -23,6 +23,8 @@ import threading
 import time
 from contextlib import contextmanager
 
+from tqdm import tqdm
+
 _STATE = {"mode": "auto", "phase": "setup"}
 MODES = ("auto", "bar", "lines", "off")
 # a command's phases, named by a Ctrl-C in them
@@ -87,8 +89,6 @@ def say(message: str) -> None:
     if m == "lines":
         print(message, flush=True)
     elif m == "bar":
-        from tqdm import tqdm
-
         tqdm.write(message, file=sys.stdout)
         sys.stdout.flush()
 
@@ -102,8 +102,6 @@ class Task:
         self.t0 = time.perf_counter()
         self._bar = None
         if mode() == "bar":
-            from tqdm import tqdm
-
             self._bar = tqdm(total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True, file=sys.stderr)
 
     def advance(self, note: str = "", postfix: str = "") -> None:
@@ -144,8 +142,6 @@ def phase(desc: str, done: str = "done"):
     t0 = time.perf_counter()
     bar, stop, ticker = None, None, None
     if m == "bar":
-        from tqdm import tqdm
-
         bar = tqdm(total=None, desc=desc, bar_format="{desc}: {elapsed}", leave=False, file=sys.stderr)
         stop = threading.Event()
 

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gtajax.interop import thor_check
+from gtajax.interop import thor_check, thor_figures
 from gtajax.world import thor
 from gtajax.world.kitchen import build_kitchen, load_kitchen
 from gtajax.world.spec import CELL, KitchenError, KitchenSpec
@@ -94,7 +94,7 @@ def test_tiny_kitchen_import(tmp_path):
     assert {"counter", "cabinet", "fridge", "clutter", "stove", "burner"} <= mats
     # the target categories are not part of the static scene; the counter holds slots
     assert not any(b.lo[0] < spec.size[0] and "apple" in b.material for b in spec.boxes)
-    assert "counter" in thor_check.slot_classes(spec, k.candidate_slots)
+    assert "counter" in thor_figures.slot_classes(spec, k.candidate_slots)
     # load_kitchen accepts the spec as a reference
     assert load_kitchen(spec).spec is spec
 
@@ -242,7 +242,7 @@ def test_all_paper_kitchens_import(specs):
 @needs_thor
 def test_navigable_cells_match_data(scenes, specs):
     for name, spec in specs.items():
-        f = thor_check.kitchen_figures(spec, THOR / name, scenes[name])
+        f = thor_figures.kitchen_figures(spec, THOR / name, scenes[name])
         assert f["pct"] >= MIN_DATA_NAVIGABLE_PCT, f
         assert f["extra"] <= MAX_EXTRA_FRACTION * f["data"], f
 
@@ -264,7 +264,7 @@ def test_slots_on_counters(scenes, specs):
     for name, spec in specs.items():
         s = scenes[name]
         assert len(s.slots) >= MIN_SLOTS, (name, len(s.slots))
-        assert "counter" in thor_check.slot_classes(spec, s.slots), name
+        assert "counter" in thor_figures.slot_classes(spec, s.slots), name
 
 
 @needs_thor

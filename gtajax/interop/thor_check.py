@@ -20,10 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from gtajax.cli import UserError, option, run_cli
-from gtajax.world.spec import KitchenError
 
 PAPER = [f"FloorPlan{i}" for i in (*range(1, 11), *range(21, 26))]
 
@@ -38,57 +35,6 @@ class ThorCheckArgs:
     png: bool = option(True, "render and write the start views (yes|no)")
     kitchens: list[str] = option(["paper"], "paper (FloorPlan1-10, 21-25), all (every FloorPlan* in the folder), "
                                         "or FloorPlan names")
-
-
-def kitchen_figures(spec, folder, scene) -> dict:
-    """Navigation and slot figures of one imported kitchen (``scene`` from ``build_scene``)."""
-    from gtajax.world.thor import thor_reachable_cells
-
-    k = scene.kitchen
-    data = np.zeros_like(k.navigable)
-    reach = thor_reachable_cells(spec, folder)
-    data[reach[:, 0], reach[:, 1]] = True
-    nav = k.navigable
-    both = int((data & nav).sum())
-    return {
-        "name": spec.name,
-        "split": spec.split,
-        "size": spec.size,
-        "data": int(data.sum()),
-        "navigable": int(nav.sum()),
-        "data_navigable": both,
-        "pct": 100.0 * both / max(int(data.sum()), 1),
-        "extra": int((nav & ~data).sum()),
-        "slots": len(scene.slots),
-        "counter_slots": int(slot_classes(spec, scene.slots).count("counter")),
-        "boxes": len(spec.boxes),
-    }
-
-
-def slot_classes(spec, slots) -> list[str]:
-    """The class of the receptacle box each slot stands on (its top face holds the slot)."""
-    out = []
-    for x, y, z in np.asarray(slots, np.float64):
-        cls = "?"
-        for b in spec.boxes:
-            if b.receptacle and abs(b.hi[1] - y) < 0.026 and b.lo[0] <= x <= b.hi[0] and b.lo[2] <= z <= b.hi[2]:
-                cls = spec.materials[b.material].cls
-        out.append(cls)
-    return out
-
-
-def render_start(scene, path: Path, seed: int = 0) -> None:
-    import jax
-    import jax.numpy as jnp
-    from PIL import Image
-
-    from gtajax.render.camera import START_PITCH
-    from gtajax.render.frame import render
-    from gtajax.world.placement import sample_placement
-
-    placement = sample_placement(jax.random.PRNGKey(seed), jnp.int32(len(scene.slots)))
-    frame = render(scene, scene.kitchen.start_cell, scene.kitchen.start_yaw, START_PITCH, placement, cached=False)
-    Image.fromarray(frame.rgb).save(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -124,30 +70,11 @@ def _run(a: dict) -> int:
     out = Path(a["out"])
     out.mkdir(parents=True, exist_ok=True)
 
-    from gtajax.world.thor import load_thor_kitchen
-    from gtajax.scene import build_scene
-    from gtajax.world.kitchen import build_kitchen
+    # deferred: the scene build and the renderer load JAX after the first line
+    from gtajax.interop.thor_figures import check_kitchens
 
-    head = f"{'kitchen':12s} {'split':5s} {'room m':>11s} {'data':>5s} {'nav':>5s} {'data∩nav':>8s} {'%data':>6s} {'extra':>5s} {'slots':>5s} {'counter':>7s}  png"
-    print(head)
-    rows = []
     t0 = time.perf_counter()
-    for n in names:
-        folder = root / n
-        try:
-            spec = load_thor_kitchen(folder)
-            scene = build_scene(build_kitchen(spec), res, cache=False)
-        except KitchenError as e:
-            print(f"{n:12s} ERROR {e}")
-            rows.append(None)
-            continue
-        f = kitchen_figures(spec, folder, scene)
-        png = out / f"{n}.png" if a["png"] else "-"
-        if png != "-":
-            render_start(scene, png)
-        rows.append(f)
-        print(f"{n:12s} {f['split']:5s} {f['size'][0]:5.2f}×{f['size'][1]:<5.2f} {f['data']:5d} {f['navigable']:5d} "
-              f"{f['data_navigable']:8d} {f['pct']:6.1f} {f['extra']:5d} {f['slots']:5d} {f['counter_slots']:7d}  {png}")
+    rows = check_kitchens(root, names, res, out, a["png"])
     ok = [r for r in rows if r is not None]
     if ok:
         print(f"{len(ok)}/{len(rows)} kitchens imported in {time.perf_counter() - t0:.0f} s; "
