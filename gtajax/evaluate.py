@@ -60,7 +60,7 @@ def load_run(run_dir: str):
     from gtajax import checkpoint as ckpt_lib
     from gtajax.learn import trainer as T
     from gtajax.learn.config import config_from_dict
-    from gtajax.run_folder import CONFIG
+    from gtajax.run.folder import CONFIG
 
     if not run_dir or not os.path.isdir(run_dir):
         raise UserError(f"run folder {run_dir!r} does not exist")

@@ -66,7 +66,7 @@ from gtajax.checkpoint import CHECKPOINT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, keys_help, parse_args, reexec_with_hugepages
 from gtajax.learn.config import (CURRICULA, PROCESS_KEYS, REMOVED_KEYS, REMOVED_WHY, VOLATILE_KEYS, ConfigError,
                                  TrainConfig, check_config, config_from_dict, drop_removed_keys, make_config, norm)
-from gtajax.run_folder import CONFIG, read_yaml
+from gtajax.run.folder import CONFIG, read_yaml
 
 EXIT_USAGE = 2
 
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
             raise UserError(str(e)) from None
         # the one deferred import: the training run loads JAX, after the first line and the
         # configuration's checks (a user's mistake is reported without waiting for JAX)
-        from gtajax.learn.loop import run
+        from gtajax.run.loop import run
 
         return run(cfg)
     except UserError as e:

@@ -5,7 +5,7 @@
 function: the PPO update of
 :mod:`gtajax.learn.ppo` (a rollout of ``num_steps`` over ``num_envs`` envs that auto-reset inside
 ``jit``; GAE; ``update_epochs`` epochs over ``num_minibatches`` minibatches of whole env
-sequences), wrapped in ``jax.shard_map`` over the devices. The host loop (:mod:`gtajax.learn.loop`)
+sequences), wrapped in ``jax.shard_map`` over the devices. The host loop (:mod:`gtajax.run.loop`)
 only logs, checkpoints and draws the progress bar.
 
 Devices: the env batch is split over a 1-D mesh of ``jax.devices()`` with ``jax.shard_map``;

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from gtajax import checkpoint as ckpt_lib
 from gtajax import compile_cache, progress
-from gtajax import run_folder as folder
+from gtajax.run import folder
 from gtajax.checkpoint import FORMAT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, check_writable
 from gtajax.learn import trainer as T
