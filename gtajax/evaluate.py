@@ -81,11 +81,12 @@ def load_run(run_dir: str):
     import jax
 
     from gtajax.learn.policy import init_policy
+    from gtajax.learn.pytree import unflatten_tree
 
     template = jax.eval_shape(lambda k: init_policy(k, pcfg), jax.random.PRNGKey(0))
     prefix = "train/params/"
     try:
-        params = T.unflatten_state(template, {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
+        params = unflatten_tree(template, {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
     except T.ConfigError as e:
         raise UserError(f"the policy in {run_dir!r} does not fit its config: {e}") from None
     return cfg, params, pcfg, ecfg, meta

@@ -48,7 +48,7 @@ Exit codes: 0 done, 2 a user error (one line on stderr, nothing written), 3 the 
 in the start-up, build or compile: one line, nothing to save).
 
 Speed: the process re-execs itself once with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (huge
-pages for fresh large buffers, PERFORMANCE_NOTES.md) and, on the CPU, with
+pages for fresh large buffers, docs/performance_notes.md) and, on the CPU, with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>`` (``cpu_devices``) so the env
 batch is split over the cores with ``shard_map``.  ``GTAJAX_NO_REEXEC=1`` opts out of the
 re-exec (the XLA flag is then still set in-process when jax has not been imported yet).

@@ -34,6 +34,7 @@ import numpy as np
 
 from gtajax.atomic import atomic_write
 from gtajax.learn.layers import F32, dense_init, relu, space_to_depth
+from gtajax.learn.pytree import flatten_tree
 from gtajax.render.packed import unpack_f32
 from gtajax.world.objects import NUM_CATEGORIES, NUM_CLASSES
 
@@ -121,7 +122,7 @@ def patch_targets(classes, pixels, num_classes: int = NUM_CLASSES):
 def params_digest(pp: dict) -> str:
     """A short content hash of the weights (recorded in a run's config and checkpoint)."""
     h = hashlib.sha256()
-    flat = _flat(pp)
+    flat = flatten_tree(pp)
     for name in sorted(flat):
         a = np.ascontiguousarray(flat[name], np.float32)
         h.update(name.encode())
@@ -129,13 +130,9 @@ def params_digest(pp: dict) -> str:
     return h.hexdigest()[:16]
 
 
-def _flat(pp: dict) -> dict:
-    return {f"{layer}/{k}": np.asarray(v) for layer, d in pp.items() for k, v in d.items()}
-
-
 def save(path: str, pp: dict, cfg: PerceptionConfig, meta: dict) -> None:
     """Weights + config + ``meta`` (how they were made, their accuracy) in one ``.npz``, atomically."""
-    arrays = _flat(pp)
+    arrays = {k: np.asarray(v) for k, v in flatten_tree(pp).items()}
     info = dict(meta, format=FORMAT, config=dataclasses.asdict(cfg), digest=params_digest(pp))
     arrays["__meta__"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     atomic_write(path, lambda f: np.savez(f, **arrays))

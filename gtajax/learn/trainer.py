@@ -82,48 +82,6 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
         raise ConfigError(str(e).splitlines()[0]) from None
 
 
-def flatten_tree(tree):
-    """``{ "a/b/c": leaf }`` for a pytree (dict keys, attribute names, sequence indices): the
-    names of a checkpoint's arrays."""
-    out = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        parts = []
-        for k in path:
-            if isinstance(k, jax.tree_util.DictKey):
-                parts.append(str(k.key))
-            elif isinstance(k, jax.tree_util.GetAttrKey):
-                parts.append(k.name)
-            elif isinstance(k, jax.tree_util.SequenceKey):
-                parts.append(str(k.idx))
-            else:
-                parts.append(str(k))
-        out["/".join(parts)] = leaf
-    return out
-
-
-def flatten_state(state: TrainState) -> dict:
-    return flatten_tree(state)
-
-
-def unflatten_state(template, arrays: dict):
-    """Rebuild a pytree (a :class:`TrainState`, or the policy's parameters) from
-    ``flatten_tree``-named arrays; checks names, shapes and dtypes (``ConfigError``, one line)."""
-    names = list(flatten_tree(template).keys())
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    missing = [n for n in names if n not in arrays]
-    if missing:
-        raise ConfigError(f"checkpoint lacks {len(missing)} arrays (e.g. {missing[0]!r}): not a "
-                          "checkpoint of this configuration")
-    out = []
-    for n, t in zip(names, leaves):
-        a = arrays[n]
-        if tuple(a.shape) != tuple(t.shape) or np.dtype(a.dtype) != np.dtype(t.dtype):
-            raise ConfigError(f"checkpoint array {n!r} is {a.dtype}{list(a.shape)}, this "
-                              f"configuration needs {np.dtype(t.dtype)}{list(t.shape)}")
-        out.append(a)
-    return jax.tree_util.tree_unflatten(treedef, out)
-
-
 # ----------------------------------------------------------------------------- trainer
 @dataclass
 class Trainer:

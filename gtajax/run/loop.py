@@ -25,6 +25,7 @@ from gtajax.checkpoint import FORMAT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, check_writable
 from gtajax.learn import trainer as T
 from gtajax.learn.config import config_dict
+from gtajax.learn.pytree import flatten_tree, unflatten_tree
 from gtajax.runlock import LOCK, RunLock
 
 EXIT_DIVERGED = 3
@@ -181,7 +182,7 @@ def _restore_or_init(cfg, tr, ckpt, num_devices):
     arrays, meta = ckpt
     state_np = {k[len("train/"):]: v for k, v in arrays.items() if k.startswith("train/")}
     try:
-        state_host = T.unflatten_state(tr.state_shape, state_np)
+        state_host = unflatten_tree(tr.state_shape, state_np)
     except T.ConfigError as e:
         raise UserError(f"checkpoint in {cfg.out!r} does not fit this configuration: {e}") from None
     for k in T.WINDOW_KEYS:
@@ -217,7 +218,7 @@ class _Loop:
     def checkpoint(self, u, state, finished=False) -> None:
         tr = self.tr
         # host_array gathers env shards from every host (a collective: all processes call it)
-        arrays = {f"train/{k}": T.host_array(v) for k, v in T.flatten_state(state).items()}
+        arrays = {f"train/{k}": T.host_array(v) for k, v in flatten_tree(state).items()}
         if not self.is_main:
             return
         arrays.update({f"window/{k}": np.asarray(v, np.float64) for k, v in self.window.items()})
