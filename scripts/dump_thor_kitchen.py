@@ -1,6 +1,6 @@
 """Dump AI2-THOR kitchens into the folder format ``gtajax.world.thor`` imports (docs/thor.md).
 
-    python scripts/dump_thor_kitchen.py OUT_DIR [FloorPlan1 FloorPlan2 ...]   (default: the paper's 15)
+    python scripts/dump_thor_kitchen.py out_dir=OUT_DIR [scenes=FloorPlan1,FloorPlan2,...]   (default: the paper's 15)
 
 For users with AI2-THOR installed (``pip install ai2thor``; it downloads and starts a Unity build
 and needs a display or an X server): it starts a controller per scene and writes
@@ -14,13 +14,17 @@ names follow AI2-THOR's metadata documentation (``axisAlignedBoundingBox`` with 
 ``size``; ``actionReturn`` of ``GetReachablePositions``), which changed little across releases.
 Reachable positions from one dump are the controller's own; the shipped reference data instead
 merges older dumps with task datasets' start cells (``../shared/thor-kitchens/README.md``).
+(The folder may also be given alone, without ``out_dir=``.)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
+
+from gtajax.cli import UserError, option, run_cli
 
 PAPER_TRAIN = [f"FloorPlan{i}" for i in range(1, 11)]
 PAPER_TEST = [f"FloorPlan{i}" for i in range(21, 26)]
@@ -57,17 +61,34 @@ def dump_scene(controller, scene: str, out: Path) -> None:
     print(f"{scene}: {len(objects)} objects, {len(reach)} reachable cells -> {folder}")
 
 
-def main(argv: list[str]) -> int:
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__.strip().splitlines()[2].strip())
-        return 0 if argv else 2
+@dataclasses.dataclass
+class DumpArgs:
+    """The keys of ``scripts/dump_thor_kitchen.py`` (``--help`` prints them)."""
+
+    out_dir: str = option("", "folder to write FloorPlanN/{objects,reachable}.json and start_poses.json into (required)")
+    scenes: list[str] = option(PAPER_TRAIN + PAPER_TEST, "AI2-THOR scenes to dump (default: the paper's 15, "
+                                                         "FloorPlan1-10 and 21-25)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
+    if len(bare) == 1:  # the folder alone, the older form: out_dir=<it> (more than one: a bad argument)
+        argv = [f"out_dir={a}" if a in bare else a for a in argv]
+    return run_cli(__doc__, DumpArgs, argv, _run)
+
+
+def _run(a: dict) -> int:
+    if not a["out_dir"]:
+        raise UserError("out_dir=<folder> is required (e.g. out_dir=thor-kitchens)")
+    if not a["scenes"]:
+        raise UserError("scenes= is empty: name at least one AI2-THOR scene (default: the paper's 15)")
     try:
-        from ai2thor.controller import Controller
+        from ai2thor.controller import Controller  # optional dependency, only here
     except ImportError:
-        print("dump_thor_kitchen: AI2-THOR is not installed (pip install ai2thor)")
-        return 2
-    out = Path(argv[0])
-    scenes = argv[1:] or PAPER_TRAIN + PAPER_TEST
+        raise UserError("AI2-THOR is not installed (pip install ai2thor)") from None
+    out = Path(a["out_dir"])
+    scenes = a["scenes"]
     controller = Controller(scene=scenes[0], gridSize=0.25, visibilityDistance=1.0, width=224, height=224)
     try:
         for s in scenes:
@@ -82,4 +103,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    sys.exit(main(sys.argv[1:]))

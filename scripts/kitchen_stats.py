@@ -3,7 +3,7 @@
 
 For every kitchen: floor box area, navigable area, item counts by type, and how much of the
 receptacle top area (tops below 1.6 m) an agent can reach; then min / median / max over the
-kitchens.  ``--map`` also draws each kitchen's navigation grid in ASCII.
+kitchens.  ``map=true`` also draws each kitchen's navigation grid in ASCII.
 
 Navigability is this script's own simple computation of docs/design.md §1's rule (the package's nav
 grid is the reference): a 0.25 m cell with centre ``(cx, cz)`` is *free* when its centre is at
@@ -13,14 +13,16 @@ A receptacle point counts as reachable when some navigable cell centre, with the
 1.575 m, is within 1.0 m of it (3D).
 
     python scripts/kitchen_stats.py                 # all built-in kitchens
-    python scripts/kitchen_stats.py --map kitchen_03
-    python scripts/kitchen_stats.py my_kitchens/*.json
+    python scripts/kitchen_stats.py map=true kitchens=kitchen_03
+    python scripts/kitchen_stats.py kitchens=my_kitchens/a.json,my_kitchens/b.json
+
+(One kitchen may also be given alone, without ``kitchens=``.)
 """
 
 from __future__ import annotations
 
-import argparse
 import collections
+import dataclasses
 import json
 import math
 import statistics
@@ -29,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gtajax.cli import option, run_cli
 from gtajax.world.kitchen_file import builtin_kitchen_names, builtin_kitchen_path, load_kitchen_file
 from gtajax.world.spec import AGENT_HEIGHT, AGENT_RADIUS, CAMERA_HEIGHT, CELL, KitchenError, KitchenSpec
 
@@ -136,11 +139,24 @@ def ascii_map(spec: KitchenSpec, nav: np.ndarray, free: np.ndarray) -> str:
     return "\n".join(lines)
 
 
+@dataclasses.dataclass
+class StatsArgs:
+    """The keys of ``scripts/kitchen_stats.py`` (``--help`` prints them)."""
+
+    kitchens: list[str] = option([], "kitchen files or built-in names (default: all built-ins)")
+    map: bool = option(False, "draw each kitchen's navigation grid")
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
-    ap.add_argument("kitchens", nargs="*", help="kitchen files or built-in names (default: all built-ins)")
-    ap.add_argument("--map", action="store_true", help="draw each kitchen's navigation grid")
-    args = ap.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
+    if len(bare) == 1:  # one kitchen alone, the older form: kitchens=<it> (more than one: a bad argument)
+        argv = [f"kitchens={a}" if a in bare else a for a in argv]
+    return run_cli(__doc__, StatsArgs, argv, _run, errors=(KitchenError,))  # no start line: it prints at once
+
+
+def _run(a: dict) -> int:
+    args = StatsArgs(**a)
     paths = [Path(k) if k.endswith(".json") else builtin_kitchen_path(k) for k in args.kitchens]
     if not paths:
         paths = [builtin_kitchen_path(n) for n in builtin_kitchen_names()]
@@ -184,4 +200,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

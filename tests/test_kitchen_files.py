@@ -6,6 +6,7 @@ import copy
 import importlib.util
 import json
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _stats_module():
     spec = importlib.util.spec_from_file_location("kitchen_stats", ROOT / "scripts" / "kitchen_stats.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses (the key=value spec) look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -358,7 +360,7 @@ def test_doc_example_parses(tmp_path):
 
 
 def test_stats_script_runs(capsys):
-    assert STATS.main(["kitchen_01", "kitchen_15", "--map"]) == 0
+    assert STATS.main(["kitchens=kitchen_01,kitchen_15", "map=true"]) == 0
     out = capsys.readouterr().out
     assert "kitchen_01" in out and "kitchen_15" in out and "median" in out and "S" in out
 

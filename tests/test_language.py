@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import jax
@@ -21,6 +22,7 @@ DATA = REPO / "gtajax" / "env" / "data"
 def _script():
     spec = importlib.util.spec_from_file_location("build_language_table", REPO / "scripts" / "build_language_table.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses (the key=value spec) look their module up there
     spec.loader.exec_module(mod)
     return mod
 
