@@ -76,6 +76,8 @@ class TrainConfig:
     stop_gate: bool = option(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
+    stop_pos_weight: float = option(1.0, "weight of the Stop head's loss on the steps where Stop would succeed "
+                                         "(rare: above 1 the head errs towards stopping; 1 = plain BCE)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
@@ -107,7 +109,7 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
             raise ConfigError(f"{name} must be a positive integer, got {v!r}")
     if cfg.cpu_devices < 0:
         raise ConfigError(f"cpu_devices must be >= 0, got {cfg.cpu_devices}")
-    for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps"):
+    for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps", "stop_pos_weight"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"{name} must be positive, got {getattr(cfg, name)!r}")
     if not (0 < cfg.gamma <= 1 and 0 <= cfg.gae_lambda <= 1):

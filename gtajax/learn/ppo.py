@@ -171,6 +171,7 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
+    stop_pos_weight: float = 1.0  # the Stop head's BCE weight on "Stop would succeed" steps
 
     @property
     def feedback(self) -> str:
@@ -243,7 +244,10 @@ def loss(s: PPOSetup, params, mb, eparams):
     logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
     total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
     y = mb["stop_ok"].astype(F32)
-    bce = -jnp.mean(y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
+    pos = y * jax.nn.log_sigmoid(stop_logit)
+    if s.stop_pos_weight != 1.0:  # (a Python branch: at 1.0 the loss is exactly the unweighted one)
+        pos = s.stop_pos_weight * pos
+    bce = -jnp.mean(pos + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
     return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
 
