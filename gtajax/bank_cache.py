@@ -44,9 +44,18 @@ import re
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+import jaxlib
 import numpy as np
 
 from gtajax.atomic import atomic_write
+from gtajax.compile_cache import folder_from_env
+from gtajax.render.camera import POSES_PER_CELL, check_resolution
+from gtajax.render.static import static_tables
+from gtajax.scene import Scene, build_scene
+from gtajax.world.kitchen import Kitchen, load_kitchen
+from gtajax.world.materials import CLASS_ID
 
 FORMAT = 1
 ENV = "GTAJAX_BANK_CACHE"
@@ -61,8 +70,6 @@ KEEP_OTHERS = 2  # entries of other keys kept per kitchen and resolution (most r
 
 def cache_dir() -> str | None:
     """The bank cache's folder, or None when ``GTAJAX_BANK_CACHE`` turns it off."""
-    from gtajax.compile_cache import folder_from_env
-
     return folder_from_env(ENV, "banks")
 
 
@@ -82,9 +89,6 @@ def code_digest() -> str:
 
 
 def _platform() -> dict:
-    import jax
-    import jaxlib
-
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
                      if not f.startswith("--xla_force_host_platform_device_count"))
     d = jax.devices()[0]
@@ -143,8 +147,6 @@ def _scene_arrays(scene) -> dict:
 
 def _consistent(a: dict, kitchen, resolution: int) -> bool:
     n, s = len(kitchen.cells), len(a["slots"])
-    from gtajax.render.camera import POSES_PER_CELL
-
     want = {"cams": ((n, 3), np.float32), "slots": ((s, 3), np.float32),
             "visible": ((n * POSES_PER_CELL, s), np.bool_), "success_cells": ((n, s), np.bool_),
             "success_by_category": ((7, n, s), np.bool_), "shortest": ((s, 7), np.float32),
@@ -209,12 +211,6 @@ def _prune(path: str, kitchen, resolution: int) -> None:
 
 
 def _scene_from(kitchen, resolution: int, a: dict, seconds: float):
-    import jax.numpy as jnp
-
-    from gtajax.render.static import static_tables
-    from gtajax.scene import Scene
-    from gtajax.world.materials import CLASS_ID
-
     v = kitchen.voxels
     st = static_tables(a["table"], v.rgb, v.class_id, v.origin, v.voxel, CLASS_ID["floor"])
     return Scene(kitchen=kitchen, resolution=resolution, cams=a["cams"], slots=a["slots"], visible=a["visible"],
@@ -228,10 +224,6 @@ def cached_scene(kitchen, resolution: int = 32, folder: str | None = None):
     """``build_scene(kitchen, resolution)``, from the cache where a valid entry exists, else built
     and stored.  ``kitchen``: a loaded ``Kitchen``, a built-in name, a kitchen file's path or a
     ``KitchenSpec``.  The scene's ``from_cache`` says which."""
-    from gtajax.render.camera import check_resolution
-    from gtajax.scene import build_scene
-    from gtajax.world.kitchen import Kitchen, load_kitchen
-
     resolution = check_resolution(resolution)
     if not isinstance(kitchen, Kitchen):
         kitchen = load_kitchen(kitchen)

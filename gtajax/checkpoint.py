@@ -21,6 +21,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import zipfile
+
+import numpy as np
 
 from gtajax.atomic import atomic_write
 from gtajax.cli import UserError
@@ -54,8 +57,6 @@ def remove_stale_tmp(folder: str) -> list[str]:
 def nonfinite(arrays: dict, prefixes=FINITE_PREFIXES) -> tuple[int, str | None]:
     """(number of non-finite values, the first array holding one) among the float arrays whose
     names start with one of ``prefixes``."""
-    import numpy as np
-
     count, first = 0, None
     for k in sorted(arrays):
         if not k.startswith(prefixes):
@@ -73,8 +74,6 @@ def nonfinite(arrays: dict, prefixes=FINITE_PREFIXES) -> tuple[int, str | None]:
 def save_checkpoint(out: str, arrays: dict, meta: dict) -> None:
     """Write ``checkpoint.npz`` (arrays + metadata, atomically), then its readable copy
     ``checkpoint.json``.  Raises ``ValueError`` for non-finite parameters (nothing is written)."""
-    import numpy as np
-
     n, first = nonfinite(arrays)
     if n:
         raise ValueError(f"refusing to write a checkpoint with {n} non-finite values (first in {first!r})")
@@ -110,10 +109,6 @@ _READ_ERRORS = (OSError, ValueError, EOFError, KeyError, UnicodeDecodeError)
 def read_meta(out: str) -> dict | None:
     """The metadata of ``out``'s checkpoint (from the npz, without loading the arrays); ``None``
     when there is none; ``UserError`` for a corrupt or foreign file."""
-    import zipfile
-
-    import numpy as np
-
     path = os.path.join(out, CHECKPOINT)
     if not os.path.exists(path):
         return None
@@ -128,10 +123,6 @@ def read_meta(out: str) -> dict | None:
 
 def load_checkpoint(out: str):
     """-> (arrays dict, meta); UserError for a missing, corrupt, foreign or non-finite file."""
-    import zipfile
-
-    import numpy as np
-
     path = os.path.join(out, CHECKPOINT)
     if not os.path.exists(path):
         raise UserError(f"resume=true but there is no checkpoint in {out!r} ({CHECKPOINT} missing)")

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import os
 
+import jax
+
 MIN_COMPILE_SECONDS = 0.2  # programs that compile faster are not worth a file
 
 
@@ -49,8 +51,6 @@ def cache_dir() -> str | None:
 
 def enable() -> str | None:
     """Turn the cache on for this process (before its first compile); returns its folder."""
-    import jax
-
     if jax.config.jax_compilation_cache_dir:  # the user's own JAX_COMPILATION_CACHE_DIR
         return jax.config.jax_compilation_cache_dir
     path = cache_dir()

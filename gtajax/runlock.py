@@ -9,6 +9,7 @@ file itself stays (deleting a lock file others may have open would let two proce
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import socket
@@ -45,8 +46,6 @@ class RunLock:
             return None
 
     def acquire(self) -> RunLock:
-        import fcntl
-
         f = open(self.path, "a+")
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -64,8 +63,6 @@ class RunLock:
 
     def release(self) -> None:
         if self._f is not None:
-            import fcntl
-
             try:
                 fcntl.flock(self._f.fileno(), fcntl.LOCK_UN)
             finally:

@@ -150,8 +150,6 @@ def test_a_valid_file_with_wrong_content_is_never_trusted(built, tmp_path):
 
 
 def test_the_switch_and_the_folder(built, monkeypatch, tmp_path):
-    import gtajax.scene
-
     monkeypatch.delenv("GTAJAX_BANK_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert BC.cache_dir() == str(tmp_path / "xdg" / "gtajax" / "banks")
@@ -164,7 +162,7 @@ def test_the_switch_and_the_folder(built, monkeypatch, tmp_path):
         assert BC.cache_dir() is None
     # off: cached_scene builds (never reads nor writes), and so does the bank
     calls = []
-    monkeypatch.setattr(gtajax.scene, "build_scene", lambda k, r: calls.append((k.name, r)) or built["fresh"])
+    monkeypatch.setattr(BC, "build_scene", lambda k, r: calls.append((k.name, r)) or built["fresh"])
     assert BC.cached_scene(built["kitchen"], RES) is built["fresh"] and calls == [(KITCHEN, RES)]
     from gtajax.env import bank
 

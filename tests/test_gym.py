@@ -18,7 +18,8 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import gtajax  # noqa: F401  (registers gtajax/ObjectNav-v0)
-from gtajax.interop.gym import ENV_ID, ObjectNavGymEnv, ObjectNavVectorEnv, register_envs
+from gtajax.interop.gym import ObjectNavGymEnv, ObjectNavVectorEnv
+from gtajax.interop.registration import ENV_ID, register_envs
 
 MAX_STEPS = 12
 KW = dict(resolution=16, kitchens=("kitchen_06",), max_steps=MAX_STEPS)
@@ -286,7 +287,8 @@ def test_register_idempotent_and_import_light():
     assert spec.entry_point == "gtajax.interop.gym:ObjectNavGymEnv"
     assert spec.vector_entry_point == "gtajax.interop.gym:ObjectNavVectorEnv"
     code = ("import sys, gtajax, gymnasium; assert 'gtajax/ObjectNav-v0' in gymnasium.registry; "
-            "bad = [m for m in ('jax', 'brax', 'gtajax.env.core') if m in sys.modules]; assert not bad, bad")
+            "bad = [m for m in ('jax', 'brax', 'gtajax.env.core', 'gtajax.interop.gym') if m in sys.modules]; "
+            "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

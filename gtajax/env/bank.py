@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtajax import bank_cache, progress
+from gtajax.env.splits import split_kitchens
 from gtajax.scene import Scene, build_scene
 from gtajax.world.objects import NUM_CATEGORIES
 from gtajax.world.spec import KitchenError
@@ -42,8 +44,6 @@ class Bank(NamedTuple):
 def split_bank(split: str, kitchens, scenes: str, resolution: int) -> tuple[Bank, list[Scene]]:
     """The bank of ``kitchens`` (names, paths or specs), or of the split's kitchen set from
     ``scenes`` when none are given: what an env of that config draws from."""
-    from gtajax.env.splits import split_kitchens
-
     return build_bank(list(kitchens) or split_kitchens(split, scenes), resolution)
 
 
@@ -51,8 +51,6 @@ def build_scenes(kitchens: list, resolution: int, disk_cache: bool = True) -> li
     """The scenes of ``kitchens`` (``Scene`` s are taken as they are), from the bank cache
     (:mod:`gtajax.bank_cache`) where ``disk_cache``, with progress over the kitchens
     (:mod:`gtajax.progress`: a bar on a terminal, plain lines in the commands' quiet mode)."""
-    from gtajax import bank_cache, progress
-
     folder = bank_cache.cache_dir() if disk_cache else None
     where = f"bank cache {folder}" if folder else "bank cache off"
     progress.say(f"kitchens: {len(kitchens)} at {resolution} px ({where})")

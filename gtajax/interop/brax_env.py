@@ -74,8 +74,10 @@ import functools
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from gtajax.interop.gym import core_env, core_step_no_reset, make_config
+from gtajax.world import objects
 
 _METRICS = ("success", "spl", "asks", "invalid_action")
 
@@ -83,8 +85,6 @@ _METRICS = ("success", "spl", "asks", "invalid_action")
 def _device_put_replicated(x, devices):
     """``jax.device_put_replicated`` as it was before JAX removed it: every leaf stacked
     ``len(devices)`` times along a new leading axis, one slice on each device."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     devices = list(devices)
     sharding = NamedSharding(Mesh(devices, ("d",)), PartitionSpec("d"))
 
@@ -141,8 +141,6 @@ class ObjectNavBraxEnv(Env):
     @property
     def obs_layout(self) -> list[tuple[str, tuple[int, ...]]]:
         """``(name, shape)`` of the flat observation's pieces, in order."""
-        from gtajax.world import objects
-
         n = self.config.resolution
         fb = self.config.feedback
         lay = [("rgb", (n, n, 3)), ("depth", (n, n))]
@@ -175,8 +173,6 @@ class ObjectNavBraxEnv(Env):
         return obs
 
     def _flat_obs(self, obs):
-        from gtajax.world import objects
-
         parts = [obs["rgb"].astype(jnp.float32).reshape(-1) / 255.0, obs["depth"].reshape(-1)]
         for k in ("mask", "feedback", "feedback_embedding"):
             if k in obs:

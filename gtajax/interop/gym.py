@@ -10,9 +10,10 @@
   did not finish) and ``info["final_info"]`` (a dict of arrays), with the masks
   ``info["_final_obs"]`` / ``info["_final_info"]`` — exactly what ``gymnasium.vector.SyncVectorEnv``
   gives in that mode, including that the top-level info of a finished sub-env is its *reset* info.
-* :func:`register_envs` registers ``"gtajax/ObjectNav-v0"`` (idempotent; ``import gtajax`` calls
-  it), so ``gymnasium.make("gtajax/ObjectNav-v0", feedback="segmentation", teacher=1.0,
-  resolution=32)`` and ``gymnasium.make_vec("gtajax/ObjectNav-v0", num_envs=8)`` work.
+* :func:`~gtajax.interop.registration.register_envs` registers ``"gtajax/ObjectNav-v0"``
+  (idempotent; ``import gtajax`` calls it), so ``gymnasium.make("gtajax/ObjectNav-v0",
+  feedback="segmentation", teacher=1.0, resolution=32)`` and
+  ``gymnasium.make_vec("gtajax/ObjectNav-v0", num_envs=8)`` work.
 
 Keyword arguments (both classes): ``split``, ``feedback`` (none | segmentation | binary | noisy |
 language), ``teacher`` (η), ``resolution``, ``scenes``, ``max_steps``, ``kitchens`` and any other
@@ -68,8 +69,9 @@ auto-reset is a seedless reset of that sub-env.  Hence ``ObjectNavVectorEnv(n).r
 observations, rewards and infos for the same actions, across episode boundaries (tests hold them
 to that).
 
-This module imports only numpy and gymnasium at import time (``register_envs`` must keep
-``import gtajax`` light); JAX and the core env are imported when an environment is made.
+``import gtajax`` does not import this module (it imports JAX and the core env): the
+registration lives in :mod:`gtajax.interop.registration`, whose entry points name the classes
+here, so gymnasium imports this module only when an environment is made.
 """
 
 from __future__ import annotations
@@ -78,32 +80,23 @@ import functools
 from typing import Any
 
 import gymnasium
+import jax
 import numpy as np
 from gymnasium import spaces
 
-ENV_ID = "gtajax/ObjectNav-v0"
+from gtajax import uncertainty as unc
+from gtajax.env import language
+from gtajax.env.core import ACTION_NAMES, EnvConfig, ObjectNavEnv
+from gtajax.world import objects
+
 DEPTH_MAX = 32.768  # > packed.DEPTH_MAX_UNITS / DEPTH_SCALE = 32.767 m
 EPISODE_KEY = "episode_metrics"  # the core's episode record; "episode" is left to gymnasium's wrappers
 RESET_INFO_KEYS = ("uncertainty", "uncertainty_initial", "target_visible", "cell", "yaw", "pitch")
 
 
-# ------------------------------------------------------------------------------------ registration
-def register_envs() -> None:
-    """Register ``gtajax/ObjectNav-v0`` with gymnasium (idempotent; imports neither JAX nor kitchens)."""
-    if ENV_ID in gymnasium.registry:
-        return
-    gymnasium.register(
-        ENV_ID,
-        entry_point="gtajax.interop.gym:ObjectNavGymEnv",
-        vector_entry_point="gtajax.interop.gym:ObjectNavVectorEnv",
-    )
-
-
 # ------------------------------------------------------------------------------------ core access
 def make_config(split="both_seen", feedback="segmentation", teacher=1.0, resolution=32, **kwargs):
     """An :class:`EnvConfig` from gymnasium-style keyword arguments (lists become tuples)."""
-    from gtajax.env.core import EnvConfig
-
     for name in ("kitchens", "categories"):
         if name in kwargs and isinstance(kwargs[name], (list, str)):
             v = kwargs[name]
@@ -114,8 +107,6 @@ def make_config(split="both_seen", feedback="segmentation", teacher=1.0, resolut
 @functools.lru_cache(maxsize=None)
 def core_env(config):
     """The core env of a configuration, shared by every adapter made with it (bank built once)."""
-    from gtajax.env.core import ObjectNavEnv
-
     env = ObjectNavEnv(config)
     env.default_params()
     return env
@@ -128,8 +119,6 @@ def core_step_no_reset(env, key, state, action, params):
 
 
 def _reset_info(env, state, params):
-    from gtajax import uncertainty as unc
-
     b = params.bank
     return {
         "uncertainty": unc.uncertainty(state.phi, b.slot_mask[state.kitchen]),
@@ -143,8 +132,6 @@ def _reset_info(env, state, params):
 
 def _reset_fn(env, key, params):
     """(key, obs, state, info) of a fresh episode; ``key`` is the env's advanced key."""
-    import jax
-
     key, sub = jax.random.split(key)
     obs, state = env.reset(sub, params)
     obs = env.with_embeddings(obs, params)
@@ -154,8 +141,6 @@ def _reset_fn(env, key, params):
 
 def _step_fn(env, key, state, action, params):
     """(key, obs, state, reward, done, info) of one step without auto-reset."""
-    import jax
-
     key, sub = jax.random.split(key)
     obs, state, reward, done, info = core_step_no_reset(env, sub, state, action, params)
     obs = env.with_embeddings(obs, params)
@@ -168,8 +153,6 @@ def _step_fn(env, key, state, action, params):
 @functools.lru_cache(maxsize=None)
 def _compiled(config):
     """Jitted single and batched reset/step functions of a configuration (shared)."""
-    import jax
-
     env = core_env(config)
 
     def vreset_where(keys, obs, states, done, params):
@@ -209,9 +192,6 @@ def _compiled(config):
 # ------------------------------------------------------------------------------------ spaces
 def observation_space(config) -> spaces.Dict:
     """The single-env observation space of a configuration (see the module docstring)."""
-    from gtajax.env import language
-    from gtajax.world import objects
-
     n = config.resolution
     d = {
         "rgb": spaces.Box(0, 255, (n, n, 3), np.uint8),
@@ -270,16 +250,12 @@ def _index_obs(obs: dict, i: int) -> dict:
 
 
 def _action_error(action, n: int, feedback: str) -> ValueError:
-    from gtajax.env.core import ACTION_NAMES
-
     names = ", ".join(f"{i} {ACTION_NAMES[i]}" for i in range(n))
     return ValueError(f"invalid action {action!r}: allowed are integers in [0, {n - 1}] "
                       f"for feedback={feedback!r} ({names})")
 
 
 def _seed_key(seed: int):
-    import jax
-
     return jax.random.PRNGKey(int(seed) % (2**32))
 
 
@@ -312,8 +288,6 @@ class ObjectNavGymEnv(gymnasium.Env):
             self._key = _seed_key(seed)
         elif self._key is None:
             self._key = _seed_key(int(self.np_random.integers(0, 2**32)))
-        import jax
-
         self._key, obs, self._state, info = self._fns["reset"](self._key, self.params)
         obs, info = jax.device_get((obs, info))
         self._done = False
@@ -327,8 +301,6 @@ class ObjectNavGymEnv(gymnasium.Env):
                 + "; call reset() first")
         if not self.action_space.contains(action):
             raise _action_error(action, self.config.num_actions, self.config.feedback)
-        import jax
-
         self._key, obs, self._state, reward, done, info = self._fns["step"](
             self._key, self._state, np.int32(action), self.params)
         obs, reward, done, info = jax.device_get((obs, reward, done, info))
@@ -382,8 +354,6 @@ class ObjectNavVectorEnv(gymnasium.vector.VectorEnv):
         self._rgb = None
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
-        import jax
-
         if isinstance(seed, (list, tuple, np.ndarray)):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
@@ -419,8 +389,6 @@ class ObjectNavVectorEnv(gymnasium.vector.VectorEnv):
         if (a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer)
                 or np.any(a < 0) or np.any(a >= n)):
             raise _action_error(actions, n, self.config.feedback)
-        import jax
-
         out = self._fns["vstep"](self._keys, self._states, jax.numpy.asarray(a, jax.numpy.int32), self.params)
         self._keys, self._states = out[0], out[3]
         obs_t, obs_r, reward, done, info, rinfo = jax.device_get((out[1], out[2], out[4], out[5], out[6], out[7]))

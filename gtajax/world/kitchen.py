@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gtajax.world import navigation, slots
+from gtajax.world import kitchen_file, navigation, slots
 from gtajax.world.spec import CELL, KitchenError, KitchenSpec
 from gtajax.world.voxelize import Voxels, voxelize
 
@@ -75,8 +75,6 @@ def build_kitchen(spec: KitchenSpec) -> Kitchen:
 
 
 def _resolve(name_or_path: str | Path) -> Path:
-    from gtajax.world import kitchen_file
-
     p = Path(name_or_path)
     if p.suffix == ".json" or p.exists():
         if not p.exists():
@@ -87,8 +85,6 @@ def _resolve(name_or_path: str | Path) -> Path:
 
 @functools.lru_cache(maxsize=64)
 def _load(path: str) -> Kitchen:
-    from gtajax.world import kitchen_file
-
     return build_kitchen(kitchen_file.load_kitchen_file(path))
 
 

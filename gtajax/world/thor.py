@@ -64,14 +64,18 @@ import functools
 import json
 import math
 import re
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gtajax.world import navigation
 from gtajax.world.materials import BUILTIN_MATERIALS, Material, make_material
+from gtajax.world.slots import candidate_slots
 from gtajax.world.spec import AGENT_HEIGHT, CELL, VOXEL, Box, KitchenError, KitchenSpec
+from gtajax.world.voxelize import voxelize
 
 V = VOXEL
 CELL_VOX = int(round(CELL / V))  # 5 voxels per cell
@@ -679,9 +683,6 @@ def _blockers(spec_boxes, room: _Room, size, height, mats, style, kerbs: bool, s
     component is joined to the largest component of reachable cells, and every other component
     that ``MAX_BRIDGE`` free cells or fewer join to the start's region is joined too.
     """
-    from gtajax.world import navigation
-    from gtajax.world.voxelize import voxelize
-
     probe = KitchenSpec(name="probe", split="train", size=size, height=height, boxes=tuple(spec_boxes),
                         start=(0.125, 0.125, 0.0), materials=mats, wall=style["wall"], floor=style["floor"])
     free = navigation.free_cells(voxelize(probe), *size)
@@ -708,9 +709,6 @@ def _blockers(spec_boxes, room: _Room, size, height, mats, style, kerbs: bool, s
 
 def _count_slots(boxes, size, height, mats, style) -> int:
     """Candidate slots (before build_scene's visibility filter) of a set of boxes."""
-    from gtajax.world.slots import candidate_slots
-    from gtajax.world.voxelize import voxelize
-
     probe = KitchenSpec(name="probe", split="train", size=size, height=height, boxes=tuple(boxes),
                         start=(0.125, 0.125, 0.0), materials=mats, wall=style["wall"], floor=style["floor"])
     return len(candidate_slots(probe, voxelize(probe)))
@@ -718,8 +716,6 @@ def _count_slots(boxes, size, height, mats, style) -> int:
 
 def _components(mask: np.ndarray) -> np.ndarray:
     """4-connected component label per cell (-1 outside ``mask``)."""
-    from collections import deque
-
     lab = np.full(mask.shape, -1, np.int64)
     n = 0
     for i, j in np.argwhere(mask):
@@ -740,8 +736,6 @@ def _components(mask: np.ndarray) -> np.ndarray:
 
 def _bridges(free: np.ndarray, data: np.ndarray, start) -> np.ndarray:
     """Free unlisted cells that join the data's components to the start's (see ``_blockers``)."""
-    from collections import deque
-
     opened = np.zeros_like(free)
     lab = _components(data)
     if lab[start] < 0:
@@ -788,8 +782,6 @@ def _bridges(free: np.ndarray, data: np.ndarray, start) -> np.ndarray:
 
 def _multi_bfs(seed: np.ndarray) -> np.ndarray:
     """Cells' 4-neighbourhood distance to the nearest True cell of ``seed``."""
-    from collections import deque
-
     dist = np.full(seed.shape, -1, np.int64)
     q = deque()
     for i, j in np.argwhere(seed):
