@@ -617,3 +617,20 @@ def test_gated_stop_is_the_two_stage_choice():
     # the policy's own Stop logit has no say, whatever its value
     g = jax.grad(lambda l: jnp.sum(gated_stop_logits(l, jnp.asarray(s), 2.0)))(jnp.asarray(lg))
     assert np.all(np.asarray(g)[:, 5] == 0) and np.all(np.isfinite(np.asarray(g)))
+
+
+def test_stop_head_loss_against_numpy():
+    """The Stop head's loss is the (positively weighted) binary cross-entropy, written out in NumPy;
+    weight 1 is the plain BCE bit for bit (the default trains exactly as before the key)."""
+    from gtajax.learn.ppo import stop_head_loss
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 3, 257).astype(np.float32)
+    y = rng.random(257) < 0.07
+    p = 1 / (1 + np.exp(-x.astype(np.float64)))
+    for w in (1.0, 5.0):
+        ref = -np.mean(w * y * np.log(p) + (1 - y) * np.log(1 - p))
+        np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y), w)), ref, rtol=1e-5)
+    plain = -jnp.mean(y * jax.nn.log_sigmoid(x) + (1 - y) * jax.nn.log_sigmoid(-x))
+    assert float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))) == float(plain)
+    assert float(stop_head_loss(jnp.asarray(x), jnp.asarray(y), 5.0)) > float(plain)  # positives weigh more

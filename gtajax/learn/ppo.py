@@ -243,12 +243,18 @@ def loss(s: PPOSetup, params, mb, eparams):
         return ppo_loss_from_outputs(logits, values, mb, s.loss)
     logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
     total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-    y = mb["stop_ok"].astype(F32)
-    pos = y * jax.nn.log_sigmoid(stop_logit)
-    if s.stop_pos_weight != 1.0:  # (a Python branch: at 1.0 the loss is exactly the unweighted one)
-        pos = s.stop_pos_weight * pos
-    bce = -jnp.mean(pos + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
+    bce = stop_head_loss(stop_logit, mb["stop_ok"], s.stop_pos_weight)
     return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
+
+
+def stop_head_loss(stop_logit, stop_ok, pos_weight: float = 1.0):
+    """The Stop head's binary cross-entropy on the env's "Stop would succeed now", its rare
+    positive steps weighted by ``pos_weight`` (a Python branch: at 1.0 exactly the plain BCE)."""
+    y = stop_ok.astype(F32)
+    pos = y * jax.nn.log_sigmoid(stop_logit)
+    if pos_weight != 1.0:
+        pos = pos_weight * pos
+    return -jnp.mean(pos + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
 
 
 def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
