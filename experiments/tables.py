@@ -35,7 +35,7 @@ import time
 from experiments import paper
 from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
-from gtajax.evaluate import made_by_pool
+from gtajax.evaluate.report import made_by_pool
 
 
 @dataclasses.dataclass

@@ -36,6 +36,7 @@ LAYERS = [
 DEFERRED = {
     # a command's implementation, loaded after its first line (JAX takes seconds to import)
     ("gtajax.train", "gtajax.run.loop"): "the training run",
+    ("gtajax.evaluate.__main__", "gtajax.evaluate.command"): "the evaluation (JAX)",
     ("gtajax.replay.__main__", "gtajax.replay.curves"): "the curves mode (rerun, no JAX)",
     ("gtajax.replay.__main__", "gtajax.replay.command"): "the episodes mode (JAX, rerun)",
     ("gtajax.replay.__main__", "gtajax.replay.record"): "the episodes mode (JAX, rerun)",
@@ -120,8 +121,9 @@ def test_function_local_imports_are_the_documented_deferred_ones(imports):
     assert not stale, f"DEFERRED names imports that no longer exist: {stale}"
 
 
-@pytest.mark.parametrize("module", ["gtajax", "gtajax.train", "gtajax.evaluate", "gtajax.replay",
-                                    "gtajax.learn.config", "gtajax.run.folder", "experiments.tables"])
+@pytest.mark.parametrize("module", ["gtajax", "gtajax.train", "gtajax.evaluate", "gtajax.evaluate.__main__",
+                                    "gtajax.evaluate.report", "gtajax.replay", "gtajax.learn.config",
+                                    "gtajax.run.folder", "experiments.tables"])
 def test_commands_and_configs_import_without_jax(module):
     """What a command reads before its first line loads no JAX (nor rerun): ``--help`` and the
     start line come at once (issue 25)."""

@@ -39,13 +39,13 @@ def runs(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def loaded(runs):
-    from gtajax.evaluate import load_run
+    from gtajax.evaluate.run_policy import load_run
 
     return load_run(runs["feedback"])
 
 
 def _eval(loaded, teacher, seed=0, episodes=3, pool=256):
-    from gtajax.evaluate import evaluate_split
+    from gtajax.evaluate.episodes import evaluate_split
 
     cfg, params, pcfg, ecfg, _ = loaded
     return evaluate_split(cfg, params, pcfg, ecfg, "both_seen", teacher, episodes, gamma=0.5, seed=seed, chunk=20,
@@ -107,17 +107,19 @@ def test_pool_size_does_not_change_the_episodes(loaded):
 def test_gamma_from_the_baseline(runs):
     """γ = 10 % of the Baseline's average Δλ over all actions (both seen, teacher absent, §IV-A):
     evaluated when the Baseline has no matching report, read from its eval.json once it has one."""
-    from gtajax import evaluate as E
+    from gtajax.evaluate import command
+    from gtajax.evaluate.__main__ import EvalArgs
+    from gtajax.evaluate.gamma import baseline_gamma
 
-    gamma, avg, how = E.baseline_gamma(runs["baseline"], 3, 0, 20)
+    gamma, avg, how = baseline_gamma(runs["baseline"], 3, 0, 20)
     assert how == "evaluated now" and gamma == pytest.approx(0.1 * avg) and avg > 0
-    E.run(dict(dataclasses.asdict(E.EvalArgs()), run=runs["baseline"], episodes=3, splits=["both_seen"],
-               teacher="absent", chunk=20, quiet=True))
+    command.run(dict(dataclasses.asdict(EvalArgs()), run=runs["baseline"], episodes=3, splits=["both_seen"],
+                     teacher="absent", chunk=20, quiet=True))
     rep = json.loads(open(os.path.join(runs["baseline"], "eval.json")).read())
     assert rep["results"][0]["metrics"]["all_dlambda"] == avg  # the same episodes
-    assert E.baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
+    assert baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
     # another seed's episodes are not those of the report: evaluated again
-    assert E.baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"
+    assert baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"
 
 
 def test_table_writer_matches_records(loaded, tmp_path):
@@ -170,17 +172,18 @@ def test_random_policy_reference(runs, tmp_path):
 
 def test_splits_key_takes_every_list_form():
     """``splits=``: ``all``, ``a,b`` and ``[a,b]`` (the one list syntax), each name checked (no JAX)."""
-    from gtajax import evaluate as E
     from gtajax.cli import UserError, parse_kv
+    from gtajax.evaluate.__main__ import EvalArgs
+    from gtajax.evaluate.checks import ALL_SPLITS, check_splits
 
     two = ("both_seen", "unseen_scenes")
-    for raw, want in (("all", E.ALL_SPLITS), ("both_seen,unseen_scenes", two), ("[both_seen, unseen_scenes]", two),
+    for raw, want in (("all", ALL_SPLITS), ("both_seen,unseen_scenes", two), ("[both_seen, unseen_scenes]", two),
                       ("unseen_objects", ("unseen_objects",))):
-        assert E._splits(parse_kv([f"splits={raw}"], E.EvalArgs)["splits"]) == want, raw
-    assert E._splits(parse_kv([], E.EvalArgs)["splits"]) == E.ALL_SPLITS  # the default
+        assert check_splits(parse_kv([f"splits={raw}"], EvalArgs)["splits"]) == want, raw
+    assert check_splits(parse_kv([], EvalArgs)["splits"]) == ALL_SPLITS  # the default
     for raw, message in (("kitchen", "unknown split"), ("", "empty"), ("all,both_seen", "unknown split")):
         with pytest.raises(UserError, match=message):
-            E._splits(parse_kv([f"splits={raw}"], E.EvalArgs)["splits"])
+            check_splits(parse_kv([f"splits={raw}"], EvalArgs)["splits"])
 
 
 @pytest.mark.parametrize("args, message", [

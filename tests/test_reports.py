@@ -114,7 +114,7 @@ def test_bench_run_reports_missing_peers(tmp_path, monkeypatch, capsys):
 
 def test_ctrl_c_in_a_key_value_command_is_one_line(monkeypatch, capsys):
     """Item 6 for evaluate (and every run_cli command): Ctrl-C is one line and exit 130."""
-    from gtajax import evaluate
+    from gtajax.evaluate import __main__ as evaluate
 
     def interrupted(a):
         raise KeyboardInterrupt

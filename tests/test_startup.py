@@ -94,7 +94,8 @@ def test_bad_input_is_still_one_line_on_stderr(tmp_path):
 def test_progress_lines(capsys, monkeypatch):
     """gtajax.progress in lines mode (what quiet=true and a pipe get), and evaluate's per-split
     lines: at the start, every LINE_EVERY seconds, at the end."""
-    from gtajax import evaluate, progress
+    from gtajax import progress
+    from gtajax.evaluate import report
 
     saved = progress.mode_setting()
     try:
@@ -119,8 +120,8 @@ def test_progress_lines(capsys, monkeypatch):
         assert capsys.readouterr().out == ""
 
         clock = iter([0.0, 0.0, 1.0, 11.0, 12.0, 13.0])
-        monkeypatch.setattr(evaluate.time, "perf_counter", lambda: next(clock))
-        update = evaluate._progress(quiet=True)("both_seen teacher present")
+        monkeypatch.setattr(report.time, "perf_counter", lambda: next(clock))
+        update = report.split_progress(quiet=True)("both_seen teacher present")
         for k in (0, 10, 20, 30, 40):
             update(k, 40)
         assert capsys.readouterr().out.splitlines() == [

@@ -302,7 +302,7 @@ def test_episode_in_each_kitchen(envs):
 def test_evaluation_on_thor_kitchens():
     """The evaluation tool on imported kitchens (whose references are specs, not names): the test
     kitchens' split, one episode per kitchen and held-out object, every episode recorded once."""
-    from gtajax.evaluate import evaluate_split
+    from gtajax.evaluate.episodes import evaluate_split
     from gtajax.learn import trainer as T
     from gtajax.learn.policy import init_policy
 

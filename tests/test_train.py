@@ -622,7 +622,7 @@ def test_non_finite_checkpoints_are_refused_and_divergence_stops(run_a, tmp_path
     the update, exit 3, and the last good checkpoint untouched."""
     from gtajax import checkpoint as C
     from gtajax.cli import UserError
-    from gtajax.evaluate import load_run
+    from gtajax.evaluate.run_policy import load_run
     from gtajax.replay.policies import load_policy
     from gtajax.train import main
 
@@ -722,7 +722,7 @@ def test_values_are_literal_and_integral_floats_are_ints(run_a, tmp_path):
     the text as typed, ``total_steps=1e6`` is 1000000 (``num_steps=1.5`` stays an error), and a
     run folder whose path has ``${`` in it is evaluated with that path."""
     from gtajax.cli import UserError
-    from gtajax.evaluate import load_run
+    from gtajax.evaluate.run_policy import load_run
     from gtajax.train import parse_config
 
     cfg = parse_config(["out=/x/run_${x}", "kitchens=[kitchen_06, '${oc.env:HOME}']", "total_steps=1e6",

@@ -20,7 +20,7 @@ import numpy as np
 
 from gtajax.cli import UserError
 from gtajax.env.core import ASK, LOOK_DOWN, LOOK_UP, MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STOP
-from gtajax.evaluate import load_run_policy
+from gtajax.evaluate.run_policy import load_run_policy
 from gtajax.render.visibility import SUCCESS_DISTANCE
 from gtajax.replay.checks import check_run_folder
 from gtajax.replay.geometry import near, placed_objects
