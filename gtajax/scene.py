@@ -3,10 +3,10 @@
 ``build_scene(kitchen, resolution)`` adds to a loaded kitchen (``gtajax.world.kitchen``):
 
 - the placement slots ``P_s`` — candidate slots from which success is possible (some navigable
-  pose within 1.0 m sees them, DESIGN.md §1);
-- the per-pose visibility bitmask ``in(obs_view, p)`` over ``P_s`` (DESIGN.md §2);
+  pose within 1.0 m sees them, docs/design.md §1);
+- the per-pose visibility bitmask ``in(obs_view, p)`` over ``P_s`` (docs/design.md §2);
 - the geodesic shortest path from the start to the nearest cell from which success is possible,
-  per slot and target category (SPL's ``l_i``, DESIGN.md §5): success needs the camera within
+  per slot and target category (SPL's ``l_i``, docs/design.md §5): success needs the camera within
   1.0 m of the object's *centre*, which sits half the object's height above the slot;
 - the geodesic distance from *every* cell to the nearest success cell, per slot and category
   (the optional distance-reduction reward shaping of AllenAct's ObjectNav configs);

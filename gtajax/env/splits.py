@@ -1,4 +1,4 @@
-"""The paper's four evaluation splits (paper §IV, DESIGN.md §5) and the scene sets.
+"""The paper's four evaluation splits (paper §IV, docs/design.md §5) and the scene sets.
 
 ========================  ==================  ==========================
 split                     kitchens            target categories

@@ -1,4 +1,4 @@
-"""The paper's evaluation of a trained run on the four splits (§IV, DESIGN.md §5).
+"""The paper's evaluation of a trained run on the four splits (§IV, docs/design.md §5).
 
 ``python -m gtajax.evaluate`` is the command (``__main__``).  Importing this package loads
 nothing: each job lives in its own module, which imports what it needs::

@@ -1,4 +1,4 @@
-"""``python -m gtajax.evaluate run=runs/<name> …`` — the paper's evaluation (§IV, DESIGN.md §5).
+"""``python -m gtajax.evaluate run=runs/<name> …`` — the paper's evaluation (§IV, docs/design.md §5).
 
 Loads a trained run (``config.yaml`` + ``checkpoint.npz``) and evaluates it on the four splits —
 both seen, unseen scenes, unseen objects, both unseen — with the teacher present and/or absent,
