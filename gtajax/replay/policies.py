@@ -123,7 +123,7 @@ class ScriptedPolicy:
 class RunPolicy:
     """Adapter from a run's loaded policy to the replay's ``begin``/``act`` protocol.
 
-    ``loaded`` is what ``gtajax.evaluate.load_run_policy(run_dir)`` returns: an object with
+    ``loaded`` is what ``gtajax.evaluate.run_policy.load_run_policy(run_dir)`` returns: an object with
     ``initial_carry()`` and ``act(key, obs_batch, carry) -> (action, carry)``, where
     ``obs_batch`` is the env's observation for a batch of one with ``target_embedding`` (and
     ``feedback_embedding``) added by ``env.with_embeddings``; optionally ``env_overrides``, a
@@ -146,7 +146,7 @@ class RunPolicy:
 
 
 def load_policy(run_dir) -> RunPolicy:
-    """The policy of a run folder's checkpoint, through ``gtajax.evaluate.load_run_policy``: the
+    """The policy of a run folder's checkpoint, through ``gtajax.evaluate.run_policy.load_run_policy``: the
     one place that wires the replay to a run.  Raises ``UserError`` (one line) when the folder is
     missing, has no file named like a checkpoint (``checks.check_run_folder``), or the loader
     refuses its checkpoint."""
