@@ -102,7 +102,13 @@ def parse_value(key: str, raw: str, t):
         raise UserError(f"bad value {key}={raw!r}: unbalanced brackets (a list is a,b or [a,b])")
     body = body[1:-1] if body.startswith("[") else body
     item = typing.get_args(t)[0]
-    return [_scalar(key, _unquote(x), item) for x in body.split(",")] if body.strip() else []
+    out = []
+    for x in body.split(",") if body.strip() else []:
+        try:
+            out.append(_scalar(key, _unquote(x), item))
+        except UserError as e:  # name the whole value, then the item
+            raise UserError(f"bad value {key}={raw!r}: item {_unquote(x)!r} is {str(e).rsplit(': ', 1)[-1]}") from None
+    return out
 
 
 def check_value(key: str, v, t, where: str = ""):
@@ -155,6 +161,14 @@ def keys_help(spec) -> str:
     return "\n".join(lines)
 
 
+def print_help(text: str) -> None:
+    """``--help`` on stdout; a reader that leaves early (``--help | head``) is no error."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+
+
 def start_line(name: str, what: str = "") -> None:
     """A command's first line (stdout; stderr keeps the one-line errors), printed at once so that
     nobody waits on a silent terminal while JAX loads and compiles."""
@@ -172,7 +186,7 @@ def run_cli(doc: str, defaults, argv: list[str] | None, body,
     status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(x in ("-h", "--help") for x in argv):
-        print(doc.rstrip() + "\n\n" + keys_help(defaults))
+        print_help(doc.rstrip() + "\n\n" + keys_help(defaults))
         return 0
     try:
         args = parse_kv(argv, defaults)

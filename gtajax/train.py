@@ -64,6 +64,7 @@ from gtajax import checkpoint as ckpt_lib
 from gtajax import progress
 from gtajax.checkpoint import CHECKPOINT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, keys_help, parse_args, reexec_with_hugepages
+from gtajax.cli import print_help as cli_print_help
 from gtajax.learn.config import (CURRICULA, PROCESS_KEYS, REMOVED_KEYS, REMOVED_WHY, VOLATILE_KEYS, ConfigError,
                                  TrainConfig, check_config, config_from_dict, drop_removed_keys, make_config, norm)
 from gtajax.run.folder import CONFIG, read_yaml
@@ -95,14 +96,11 @@ def _setup_process(argv) -> None:
 
 
 # ----------------------------------------------------------------------------- config
-def print_help(file=None) -> None:
-    file = sys.stdout if file is None else file
-    print("usage: python -m gtajax.train curriculum=<name> [key=value ...]\n"
-          "       python -m gtajax.train out=<run folder> resume=true   (continue a run with its config.yaml)\n",
-          file=file)
-    print("curricula: " + ", ".join(f"{k} ({m}, eta={e:g})" for k, (m, e) in CURRICULA.items()) + "\n",
-          file=file)
-    print(keys_help(TrainConfig), file=file)
+def print_help() -> None:
+    cli_print_help("usage: python -m gtajax.train curriculum=<name> [key=value ...]\n"
+                   "       python -m gtajax.train out=<run folder> resume=true   (continue a run with its config.yaml)\n\n"
+                   "curricula: " + ", ".join(f"{k} ({m}, eta={e:g})" for k, (m, e) in CURRICULA.items()) + "\n\n"
+                   + keys_help(TrainConfig))
 
 
 def parse_config(argv):
