@@ -809,6 +809,51 @@ def load_thor_kitchen(folder_path: str | Path, split: str | None = None, kerbs: 
     return _load_cached(str(folder.resolve()), split, bool(kerbs))
 
 
+def _start_world(poses, poses_file: Path, name: str, reach_world: np.ndarray) -> tuple[float, float, float]:
+    """The start pose ``(x, z, yaw)`` in world metres: start_poses.json's, else the reachable
+    cell nearest the centroid, yaw 0."""
+    if poses is not None and isinstance(poses.get("poses"), dict) and name in poses["poses"]:
+        sp = poses["poses"][name]
+        if not (isinstance(sp, dict) and _num(sp.get("x")) and _num(sp.get("z")) and _num(sp.get("yaw", 0.0))):
+            raise KitchenError(f"THOR kitchen file {poses_file}: bad pose for {name}: {sp!r}")
+        return float(sp["x"]), float(sp["z"]), float(sp.get("yaw", 0.0))
+    c = reach_world.mean(axis=0)
+    d = ((reach_world - c) ** 2).sum(axis=1)
+    gx, gz = reach_world[np.lexsort((reach_world[:, 1], reach_world[:, 0], d))[0]]
+    return gx * CELL, gz * CELL, 0.0
+
+
+def _geometry(objs, room, style, mats, size) -> tuple[list, float]:
+    """The kitchen's boxes (without the blockers) and its height: movable furniture shifted (per
+    object) where that clears the reachable cells; clutter dropped where it would cost too many
+    slots."""
+    parts = _parts([o for o in objs if o["type"] not in MOVABLE_TYPES], room, style)
+    for o in objs:
+        if o["type"] in MOVABLE_TYPES:
+            parts.extend(_shift_movables(_parts([o], room, style), room)[0])
+    parts.sort(key=lambda p: p.layer)  # stable: the file order within a layer
+    top = max([DEFAULT_HEIGHT / V] + [p.y1 + 2 for p in parts])
+    ny = int(min(round(top), round(MAX_HEIGHT / V)))
+    for p in parts:
+        p.y1 = min(p.y1, ny)
+    height = ny * V
+    boxes = _to_boxes(parts, room)
+    if any(p.clutter for p in parts):
+        plain = _to_boxes([p for p in parts if not p.clutter], room)
+        n_with, n_without = (_count_slots(b, size, height, mats, style) for b in (boxes, plain))
+        if n_with < (1.0 - CLUTTER_SLOT_SHARE) * n_without:
+            boxes = plain
+    return boxes, height
+
+
+def _split_of(poses, name: str, number: int | None) -> str:
+    """start_poses.json's split ("test" lists), else the paper's: FloorPlan21-30 test."""
+    test = poses.get("test") if isinstance(poses, dict) else None
+    if isinstance(test, list):
+        return "test" if name in test else "train"
+    return "test" if number is not None and 21 <= number <= 30 else "train"
+
+
 @functools.lru_cache(maxsize=64)
 def _load_cached(folder_s: str, split: str | None, kerbs: bool) -> KitchenSpec:
     folder = Path(folder_s)
@@ -828,18 +873,8 @@ def _load_cached(folder_s: str, split: str | None, kerbs: bool) -> KitchenSpec:
 
     reach = np.asarray([to_cell(gx * CELL, gz * CELL) for gx, gz in reach_world], np.int64)
 
-    # Start pose: start_poses.json, else the reachable cell nearest the centroid, yaw 0.
     poses_file = folder.parent / "start_poses.json"
-    if poses is not None and isinstance(poses.get("poses"), dict) and name in poses["poses"]:
-        sp = poses["poses"][name]
-        if not (isinstance(sp, dict) and _num(sp.get("x")) and _num(sp.get("z")) and _num(sp.get("yaw", 0.0))):
-            raise KitchenError(f"THOR kitchen file {poses_file}: bad pose for {name}: {sp!r}")
-        start_world = (float(sp["x"]), float(sp["z"]), float(sp.get("yaw", 0.0)))
-    else:
-        c = reach_world.mean(axis=0)
-        d = ((reach_world - c) ** 2).sum(axis=1)
-        gx, gz = reach_world[np.lexsort((reach_world[:, 1], reach_world[:, 0], d))[0]]
-        start_world = (gx * CELL, gz * CELL, 0.0)
+    start_world = _start_world(poses, poses_file, name, reach_world)
     sc = to_cell(start_world[0], start_world[1])
     off = max(abs((start_world[0] - origin[0]) / CELL - 0.5 - sc[0]), abs((start_world[1] - origin[1]) / CELL - 0.5 - sc[1]))
     if not (0 <= sc[0] < ncx and 0 <= sc[1] < ncz) or off > 0.02:
@@ -854,31 +889,10 @@ def _load_cached(folder_s: str, split: str | None, kerbs: bool) -> KitchenSpec:
     mats = _materials(style)
     size = (ncx * CELL, ncz * CELL)
 
-    # Geometry; movable furniture shifted (per object) where that clears the reachable cells.
-    parts = _parts([o for o in objs if o["type"] not in MOVABLE_TYPES], room, style)
-    for o in objs:
-        if o["type"] in MOVABLE_TYPES:
-            parts.extend(_shift_movables(_parts([o], room, style), room)[0])
-    parts.sort(key=lambda p: p.layer)  # stable: the file order within a layer
-    top = max([DEFAULT_HEIGHT / V] + [p.y1 + 2 for p in parts])
-    ny = int(min(round(top), round(MAX_HEIGHT / V)))
-    for p in parts:
-        p.y1 = min(p.y1, ny)
-    height = ny * V
-    boxes = _to_boxes(parts, room)
-    if any(p.clutter for p in parts):
-        plain = _to_boxes([p for p in parts if not p.clutter], room)
-        n_with, n_without = (_count_slots(b, size, height, mats, style) for b in (boxes, plain))
-        if n_with < (1.0 - CLUTTER_SLOT_SHARE) * n_without:
-            boxes = plain
+    boxes, height = _geometry(objs, room, style, mats, size)
     boxes += _blockers(boxes, room, size, height, mats, style, kerbs, sc)
-
     if split is None:
-        test = poses.get("test") if isinstance(poses, dict) else None
-        if isinstance(test, list):
-            split = "test" if name in test else "train"
-        else:
-            split = "test" if number is not None and 21 <= number <= 30 else "train"
+        split = _split_of(poses, name, number)
     used = {style["wall"], style["floor"], "ceiling", *(b.material for b in boxes)}
     return KitchenSpec(
         name=name,
