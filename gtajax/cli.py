@@ -176,15 +176,20 @@ def start_line(name: str, what: str = "") -> None:
 
 
 def run_cli(doc: str, defaults, argv: list[str] | None, body,
-            errors: tuple[type[BaseException], ...] = (), name: str = "", what: str = "") -> int:
+            errors: tuple[type[BaseException], ...] = (), name: str = "", what: str = "",
+            positional: str = "") -> int:
     """The ``main`` of every ``key=value`` command: ``-h``/``--help`` prints ``doc`` and the key
     table (:func:`keys_help`); the arguments are parsed against ``defaults`` (a dataclass type
     or a dict of defaults) and handed to ``body(args) -> int | None``; a ``UserError`` (or
     one of ``errors``, e.g. ``ValueError`` where bad values surface so) becomes one line on stderr
     and exit status 2, an ``OSError`` one line naming the file.  With ``name``, the
-    :func:`start_line` (``what`` it does first) comes once the arguments parse.  Returns the exit
-    status."""
+    :func:`start_line` (``what`` it does first) comes once the arguments parse.  With
+    ``positional``, one bare argument (no ``=``) is that key's value (a command's older form,
+    ``command <folder>``); more than one stays an error.  Returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
+    if positional and len(bare) == 1:  # the older form `command <value>`: positional=<value>
+        argv = [f"{positional}={a}" if a in bare else a for a in argv]
     if any(x in ("-h", "--help") for x in argv):
         print_help(doc.rstrip() + "\n\n" + keys_help(defaults))
         return 0

@@ -71,11 +71,7 @@ class DumpArgs:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
-    if len(bare) == 1:  # the folder alone, the older form: out_dir=<it> (more than one: a bad argument)
-        argv = [f"out_dir={a}" if a in bare else a for a in argv]
-    return run_cli(__doc__, DumpArgs, argv, _run)
+    return run_cli(__doc__, DumpArgs, argv, _run, positional="out_dir")  # the folder alone: the older form
 
 
 def _run(a: dict) -> int:

@@ -107,3 +107,13 @@ def test_help_into_a_closed_pipe_is_no_error():
         p.stdout.close()  # as head does
         err = p.stderr.read().decode()
         assert p.wait(timeout=60) == 0 and "Traceback" not in err and "BrokenPipe" not in err, (cmd, err)
+
+
+def test_one_bare_argument_is_the_positional_key(capsys):
+    seen = {}
+    assert run_cli("doc", Keys, ["k06", "steps=2"], lambda a: seen.update(a), positional="name") == 0
+    assert seen["name"] == "k06" and seen["steps"] == 2
+    for argv, pos in ((["a", "b"], "name"), (["k06"], "")):
+        with pytest.raises(SystemExit):
+            run_cli("doc", Keys, argv, lambda a: 0, positional=pos)
+        assert "expected key=value" in capsys.readouterr().err

@@ -16,7 +16,6 @@ listed as an ERROR row, exit status 1.  (The folder may also be given alone, wit
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -38,12 +37,8 @@ class ThorCheckArgs:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    bare = [a for a in argv if "=" not in a and not a.startswith("-")]
-    if len(bare) == 1:  # the folder alone, the older form: folder=<it> (more than one: a bad argument)
-        argv = [f"folder={a}" if a in bare else a for a in argv]
     return run_cli(__doc__, ThorCheckArgs, argv, _run, name="gtajax.interop.thor_check",
-                   what="loading JAX, then the kitchens")
+                   what="loading JAX, then the kitchens", positional="folder")  # the folder alone: the older form
 
 
 def _names(root: Path, kitchens: list[str]) -> list[str]:
