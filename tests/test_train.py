@@ -91,7 +91,7 @@ def test_parse_config_defaults_and_overrides():
     d = parse_config([])
     assert d.total_steps == 10_000_000 and d.split == "both_seen" and d.scenes == "builtin"
     assert (d.update_epochs, d.gamma, d.gae_lambda, d.clip_eps, d.vf_coef, d.ent_coef, d.max_grad_norm) == \
-        (4, 0.99, 0.95, 0.1, 0.5, 0.01, 0.5)
+        (2, 0.99, 0.95, 0.1, 0.5, 0.01, 0.5)
 
 
 def test_curricula_map_to_env_and_policy():
