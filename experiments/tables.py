@@ -36,6 +36,9 @@ from experiments import paper
 from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
 from gtajax.evaluate.report import made_by_pool
+from gtajax.learn.config import config_dict, config_from_dict, run_identity
+from gtajax.run.folder import read_yaml
+from gtajax.train import parse_config
 
 
 @dataclasses.dataclass
@@ -61,6 +64,28 @@ def _run_dir(a, method, seed):
     return os.path.join(a["runs"], f"{method}-s{seed}")
 
 
+def _wanted_identity(a, method, seed) -> dict:
+    """The identity (``run_identity``) of the run this table would train for ``method``/``seed``:
+    today's defaults, ``train_args`` and the table's keys."""
+    cfg = parse_config([f"curriculum={method}", f"seed={seed}", f"total_steps={a['total_steps']}",
+                        *a["train_args"].split()])
+    return run_identity(config_dict(cfg))
+
+
+def _differs(a, method, seed, path) -> str:
+    """'' when the run whose ``config.yaml`` is at ``path`` is the one this table would train,
+    else what differs (``key: theirs vs wanted``, or that there is no such file)."""
+    if not os.path.exists(path):
+        return f"no {path}"
+    try:
+        have = run_identity(config_dict(config_from_dict(read_yaml(path) or {}, where=f" in {path}")))
+    except UserError as e:  # e.g. a run of an encoder this gtajax no longer has
+        return str(e)
+    want = _wanted_identity(a, method, seed)
+    return "; ".join(f"{k}: {have.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(have) | set(want))
+                     if have.get(k) != want.get(k))
+
+
 def _finished(run_dir) -> bool:
     """Whether the run's checkpoint says it finished — read from ``checkpoint.npz`` itself (the
     metadata inside it; ``checkpoint.json`` is only a copy that a kill can leave behind).  A
@@ -81,6 +106,10 @@ def _sh(cmd: list[str]) -> None:
 def ensure_run(a, method, seed) -> str:
     d = _run_dir(a, method, seed)
     if _finished(d):
+        why = _differs(a, method, seed, os.path.join(d, "config.yaml"))
+        if why:
+            raise UserError(f"{d} was trained with other settings than this table's ({why}); move it away, "
+                            "or give the table the same train_args and total_steps")
         return d
     if a["only_report"]:
         raise FileNotFoundError(d)
@@ -103,7 +132,16 @@ def _want(a, noise) -> dict:
 
 
 def _archived_report(a, method, seed, noise=False) -> dict | None:
+    """The archived report, when it was made with this table's evaluation settings of a run
+    trained with this table's training settings (its archived ``config.yaml``): the report of an
+    agent trained at older defaults stands in for nothing."""
+    if _differs(a, method, seed, _archived_config(a, method, seed)):
+        return None
     return _matching(_archived(a, method, seed, noise), _want(a, noise))
+
+
+def _archived_config(a, method, seed) -> str:
+    return os.path.join(a["results"], "metrics", f"{method}-s{seed}.config.yaml")
 
 
 def _matching(path, want) -> dict | None:

@@ -172,3 +172,20 @@ def env_params(env_factory):
 def env_scenes(env_factory, env_params):
     """The ``Scene`` s of the shared bank, in bank order."""
     return env_factory("segmentation").scenes
+
+
+@pytest.fixture
+def archive_config():
+    """``archive_config(tables, a, method, seed, **override)``: write the archived config.yaml of
+    the run that the tables' arguments ``a`` would train (keys overridden), as the tables keep it
+    beside an archived evaluation report."""
+
+    def write(tables, a, method, seed, **override):
+        import yaml
+
+        path = tables._archived_config(a, method, seed)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as f:
+            yaml.safe_dump({**tables._wanted_identity(a, method, seed), **override}, f)
+
+    return write

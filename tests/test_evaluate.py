@@ -220,7 +220,7 @@ def test_replay_of_a_trained_run(runs, tmp_path):
     assert "1 episodes in kitchen_06" in r.stdout
 
 
-def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
+def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch, archive_config):
     """A fresh clone has the archived reports but no run folders: the tables come from the reports,
     γ from the archived Baseline's Δλ, and nothing is trained or evaluated."""
     from experiments import tables
@@ -235,6 +235,8 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
                         "pool": 256}
                        for s in tables.SPLITS]}
     tables._archive(a, "baseline", 0, False, rep)
+    assert tables.collect(dict(a, only_report=True), ("baseline",)) == {"baseline": []}  # no archived config yet
+    archive_config(tables, a, "baseline", 0)
     archived = json.loads(open(tables._archived(a, "baseline", 0)).read())
     assert "records" not in archived["results"][0] and archived["results"][0]["metrics"]["sr"] == 0.25
 
@@ -254,6 +256,13 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch):
     old = dict(rep, results=[{k: v for k, v in r.items() if k != "pool"} for r in rep["results"]])
     tables._archive(a, "baseline", 1, False, old)
     assert tables._matching(tables._archived(a, "baseline", 1), {"episodes": a["episodes"], "noise": False}) is None
+    # nor one of an agent trained with other settings than the table's (older defaults)
+    archive_config(tables, a, "baseline", 0, update_epochs=7)
+    assert tables._archived_report(a, "baseline", 0) is None
+    assert "update_epochs: 7 vs" in tables._differs(a, "baseline", 0, tables._archived_config(a, "baseline", 0))
+    archive_config(tables, dict(a, train_args="update_epochs=7"), "baseline", 0)
+    assert tables._archived_report(dict(a, train_args="update_epochs=7"), "baseline", 0) is not None
+
 
 
 def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
@@ -269,7 +278,14 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     C.save_checkpoint(str(run), {"train/params/w": np.zeros(2, np.float32)},
                       {"format": C.FORMAT, "update": 1, "finished": True, "config": {}})
     (run / "metrics.jsonl").write_text('{"update": 1, "sr": 0.5}\n')
-    (run / "config.yaml").write_text("curriculum: feedback\n")
+    import yaml
+
+    from gtajax.cli import UserError
+
+    (run / "config.yaml").write_text(yaml.safe_dump({**tables._wanted_identity(a, "feedback", 0), "update_epochs": 7}))
+    with pytest.raises(UserError, match="other settings than this table's .update_epochs: 7 vs"):
+        tables.ensure_run(a, "feedback", 0)  # a finished run of other settings is not this table's
+    (run / "config.yaml").write_text(yaml.safe_dump(tables._wanted_identity(a, "feedback", 0)))
     rep = {"eval": {"episodes": a["episodes"], "noise": False}, "gamma": 0.3,
            "results": [{"split": "both_seen", "teacher_present": True, "pool": 256, "metrics": {"sr": 0.5},
                         "records": {"x": [1]}}]}
@@ -278,6 +294,6 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     assert tables._report(a, "feedback", 0)["results"][0]["metrics"]["sr"] == 0.5
     res = tmp_path / "results"
     assert (res / "metrics" / "feedback-s0.jsonl").read_text() == (run / "metrics.jsonl").read_text()
-    assert (res / "metrics" / "feedback-s0.config.yaml").read_text() == "curriculum: feedback\n"
+    assert (res / "metrics" / "feedback-s0.config.yaml").read_text() == (run / "config.yaml").read_text()
     assert "records" not in json.loads((res / "evals" / "feedback-s0.json").read_text())["results"][0]
 

@@ -63,7 +63,7 @@ def test_tables_refuse_to_report_nothing(tmp_path):
         assert not res.exists()
 
 
-def test_tables_note_the_missing_cells(tmp_path, capsys):
+def test_tables_note_the_missing_cells(tmp_path, capsys, archive_config):
     """A table with some reports is written; the cells it lacks are named on stderr."""
     from experiments import tables
 
@@ -74,6 +74,7 @@ def test_tables_note_the_missing_cells(tmp_path, capsys):
                         "metrics": {"sr": 0.1, "spl": 0.05, "nav_dlambda": 1.0, "ask_dlambda": 0.0}}
                        for s in tables.SPLITS]}
     tables._archive(a, "baseline", 0, False, rep)
+    archive_config(tables, a, "baseline", 0)
     assert tables._run(a, ["table=1"]) == 0
     err = capsys.readouterr().err
     assert "baseline s1" in err and "feedback s0" in err

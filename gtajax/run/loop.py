@@ -204,7 +204,7 @@ class _Loop:
         self.cfg, self.cfgd, self.tr, self.num_devices, self.is_main = cfg, cfgd, tr, num_devices, is_main
         self.start_update, self.window = start_update, window
         self.last_saved = start_update if resumed else None  # the update of the newest checkpoint
-        self.recent_sr = float("nan")
+        self.recent_sr = self.recent_ask = float("nan")
         self.all_finite = _all_finite_fn()
         self.bar = None
 
@@ -249,16 +249,16 @@ class _Loop:
         metrics_f.write(json.dumps(row) + "\n")
         metrics_f.flush()
         self.window = {k: np.float64(0.0) for k in T.WINDOW_KEYS}
-        if summ["episodes"]:
-            self.recent_sr = summ["sr"]
+        if summ["episodes"]:  # an update that ended no episode shows the last one's figures, not nan
+            self.recent_sr, self.recent_ask = summ["sr"], summ["ask_pct"]
         ent, kl = float(m["entropy"]), float(m["approx_kl"])
         if self.bar is not None:
-            self.bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={self.recent_sr:.3f} ask={summ['ask_pct']:.1f}% "
+            self.bar.set_postfix_str(f"sps={sps / 1e3:.1f}k sr={self.recent_sr:.3f} ask={self.recent_ask:.1f}% "
                                      f"ent={ent:.2f}", refresh=False)
         elif self.is_main:
             eta = (tr.num_updates * tr.steps_per_update - steps) / max(sps, 1e-9)
             print(f"update {done_u}/{tr.num_updates} steps {_fmt_steps(steps)} sps {sps:,.0f} "
-                  f"sr {self.recent_sr:.3f} ask {summ['ask_pct']:.1f}% ent {ent:.3f} "
+                  f"sr {self.recent_sr:.3f} ask {self.recent_ask:.1f}% ent {ent:.3f} "
                   f"kl {kl:.4f} eta {eta / 60:.1f} min", flush=True)
 
     def step_ok(self, done_u, state, m):
