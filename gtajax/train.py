@@ -65,8 +65,9 @@ from gtajax import progress
 from gtajax.checkpoint import CHECKPOINT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, keys_help, parse_args, reexec_with_hugepages
 from gtajax.cli import print_help as cli_print_help
-from gtajax.learn.config import (CURRICULA, PROCESS_KEYS, REMOVED_KEYS, REMOVED_WHY, VOLATILE_KEYS, ConfigError,
-                                 TrainConfig, check_config, config_from_dict, drop_removed_keys, make_config, norm)
+from gtajax.learn.config import (CURRICULA, PROCESS_KEYS, REMOVED_KEYS, REMOVED_LEVERS, REMOVED_WHY, VOLATILE_KEYS,
+                                 ConfigError, TrainConfig, check_config, config_from_dict, drop_removed_keys,
+                                 make_config, norm)
 from gtajax.run.folder import CONFIG, read_yaml
 
 EXIT_USAGE = 2
@@ -106,7 +107,8 @@ def print_help() -> None:
 def parse_config(argv):
     """``key=value`` arguments (:mod:`gtajax.cli`'s one dialect) -> TrainConfig (raises
     UserError with one line)."""
-    given = parse_args(argv, TrainConfig, refuse=dict.fromkeys(REMOVED_KEYS, REMOVED_WHY))
+    refuse = {**dict.fromkeys(REMOVED_KEYS, REMOVED_WHY), **{k: why for k, (_, why, _) in REMOVED_LEVERS.items()}}
+    given = parse_args(argv, TrainConfig, refuse=refuse)
     cfg = make_config(given)
     if not cfg.out:
         cfg.out = os.path.join("runs", f"{cfg.curriculum}-s{cfg.seed}")

@@ -620,17 +620,12 @@ def test_gated_stop_is_the_two_stage_choice():
 
 
 def test_stop_head_loss_against_numpy():
-    """The Stop head's loss is the (positively weighted) binary cross-entropy, written out in NumPy;
-    weight 1 is the plain BCE bit for bit (the default trains exactly as before the key)."""
+    """The Stop head's loss is the binary cross-entropy, written out in NumPy."""
     from gtajax.learn.ppo import stop_head_loss
 
     rng = np.random.default_rng(0)
     x = rng.normal(0, 3, 257).astype(np.float32)
     y = rng.random(257) < 0.07
     p = 1 / (1 + np.exp(-x.astype(np.float64)))
-    for w in (1.0, 5.0):
-        ref = -np.mean(w * y * np.log(p) + (1 - y) * np.log(1 - p))
-        np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y), w)), ref, rtol=1e-5)
-    plain = -jnp.mean(y * jax.nn.log_sigmoid(x) + (1 - y) * jax.nn.log_sigmoid(-x))
-    assert float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))) == float(plain)
-    assert float(stop_head_loss(jnp.asarray(x), jnp.asarray(y), 5.0)) > float(plain)  # positives weigh more
+    ref = -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
+    np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))), ref, rtol=1e-5)

@@ -786,3 +786,16 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     for cnn in ({"perception": False}, {"curriculum": "baseline", "encoder": [8, 16], "encoder_patches": [4, 2]}):
         with pytest.raises(UserError, match="from-scratch CNN encoder.*c31e7e0"):
             config_from_dict(cnn)
+    # a lever that lost its trials: a run that names it at the value that trains as today reads
+    # back (and is the same run), any other value is one line naming the last commit that had it
+    from gtajax.learn.config import config_dict, run_identity
+
+    assert config_from_dict({"curriculum": "semi25", "stop_pos_weight": 1.0}) == config_from_dict({"curriculum": "semi25"})
+    assert run_identity({"stop_pos_weight": 1.0}) == run_identity({})
+    assert run_identity({"stop_pos_weight": 5.0}) != run_identity(config_dict(TrainConfig()))
+    with pytest.raises(UserError, match="stop_pos_weight=5.0.*S0 and S1.*390041f"):
+        config_from_dict({"stop_pos_weight": 5.0})
+    from gtajax.train import parse_config
+
+    with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):
+        parse_config(["stop_pos_weight=5"])

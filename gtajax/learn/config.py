@@ -76,8 +76,6 @@ class TrainConfig:
     stop_gate: bool = option(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
-    stop_pos_weight: float = option(1.0, "weight of the Stop head's loss on the steps where Stop would succeed "
-                                         "(rare: above 1 the head errs towards stopping; 1 = plain BCE)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
@@ -109,7 +107,7 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
             raise ConfigError(f"{name} must be a positive integer, got {v!r}")
     if cfg.cpu_devices < 0:
         raise ConfigError(f"cpu_devices must be >= 0, got {cfg.cpu_devices}")
-    for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps", "stop_pos_weight"):
+    for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"{name} must be positive, got {getattr(cfg, name)!r}")
     if not (0 < cfg.gamma <= 1 and 0 <= cfg.gae_lambda <= 1):
@@ -148,12 +146,25 @@ REMOVED_WHY = ("the from-scratch CNN encoder (perception=false, encoder, encoder
                "issue 22's trials; the frozen pretrained encoder is the only one")
 
 
+# Keys of levers that lost their trials and were removed: key -> (the value that trained exactly
+# as gtajax does now, why it went, the last commit that has it). A run's config.yaml may name one
+# at that value (it is dropped); at any other value the run is not one this gtajax can read.
+REMOVED_LEVERS = {
+    "stop_pos_weight": (1.0, "the Stop head's weight on its positive steps lost issue 22's trials S0 and S1 "
+                             "(experiments/results/trials.md)", "390041f"),
+}
+
+
 def drop_removed_keys(d: dict) -> dict:
     cnn = d["perception"] is not True if "perception" in d else ("encoder" in d or "encoder_patches" in d)
     if cnn:
         raise UserError(f"this run was trained with the from-scratch CNN encoder, which this gtajax cannot read: "
                         f"{REMOVED_WHY} (read it with gtajax at commit c31e7e0 or older)")
-    return {k: v for k, v in d.items() if k not in REMOVED_KEYS}
+    for k, (neutral, why, last) in REMOVED_LEVERS.items():
+        if k in d and d[k] != neutral:
+            raise UserError(f"this run was trained with {k}={d[k]!r}, which this gtajax no longer has: {why} "
+                            f"(read it with gtajax at commit {last} or older)")
+    return {k: v for k, v in d.items() if k not in REMOVED_KEYS and k not in REMOVED_LEVERS}
 
 
 def make_config(d: dict, where: str = ""):
@@ -192,5 +203,6 @@ def run_identity(d: dict) -> dict:
     identities train the same numbers."""
     if d.get("perception") is True:  # a frozen-encoder run written before the removed keys went
         d = {k: v for k, v in d.items() if k not in REMOVED_KEYS}
+    d = {k: v for k, v in d.items() if not (k in REMOVED_LEVERS and d[k] == REMOVED_LEVERS[k][0])}
     full = {**config_dict(TrainConfig()), **d}
     return {k: norm(v) for k, v in full.items() if k not in VOLATILE_KEYS and k not in PROCESS_KEYS}

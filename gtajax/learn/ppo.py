@@ -171,7 +171,6 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
-    stop_pos_weight: float = 1.0  # the Stop head's BCE weight on "Stop would succeed" steps
 
     @property
     def feedback(self) -> str:
@@ -243,18 +242,14 @@ def loss(s: PPOSetup, params, mb, eparams):
         return ppo_loss_from_outputs(logits, values, mb, s.loss)
     logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
     total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-    bce = stop_head_loss(stop_logit, mb["stop_ok"], s.stop_pos_weight)
+    bce = stop_head_loss(stop_logit, mb["stop_ok"])
     return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
 
-def stop_head_loss(stop_logit, stop_ok, pos_weight: float = 1.0):
-    """The Stop head's binary cross-entropy on the env's "Stop would succeed now", its rare
-    positive steps weighted by ``pos_weight`` (a Python branch: at 1.0 exactly the plain BCE)."""
+def stop_head_loss(stop_logit, stop_ok):
+    """The Stop head's binary cross-entropy on the env's "Stop would succeed now"."""
     y = stop_ok.astype(F32)
-    pos = y * jax.nn.log_sigmoid(stop_logit)
-    if pos_weight != 1.0:
-        pos = pos_weight * pos
-    return -jnp.mean(pos + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
+    return -jnp.mean(y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
 
 
 def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
