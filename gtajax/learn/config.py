@@ -39,7 +39,8 @@ class TrainConfig:
     num_envs: int = option(512, "parallel environments (split over the devices)")
     num_steps: int = option(32, "rollout length per update (steps per env); BPTT length")
     num_minibatches: int = option(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
-    update_epochs: int = option(2, "PPO epochs per update (2: one Adam step per 512 samples, the paper's ratio; trials Q, R, R2 beat 4)")
+    update_epochs: int = option(2, "PPO epochs per update (2: one Adam step per 512 samples, the original's "
+                                   "ratio; beat 4 in issue 22's trials)")
     lr: float = option(1e-3, "Adam learning rate (initial; paper 3e-4 with ~8x more gradient steps)")
     anneal_lr: bool = option(True, "decay the learning rate linearly to 0 over the run")
     adam_eps: float = option(1e-5, "Adam epsilon")
