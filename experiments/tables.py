@@ -13,6 +13,7 @@ line naming what is missing (exit 2); cells without a report are listed on stder
 
     python -m experiments.tables table=1 seeds=1 train_args="num_envs=256 lr=1e-3"
     python -m experiments.tables only_report=true
+    python -m experiments.tables train=false     # evaluate the runs that finished elsewhere, train nothing
 
 Run folders are not committed; every evaluation report a table uses is archived (without its
 per-episode records) as ``results/evals/<method>-s<seed>[-noisy].json`` and its run's
@@ -53,6 +54,8 @@ class TablesArgs:
     results: str = option("experiments/results", "where the tables, archived reports and metrics go")
     train_args: str = option("", "extra key=value pairs for python -m gtajax.train, space separated")
     only_report: bool = option(False, "write the tables from what exists; train and evaluate nothing")
+    train: bool = option(True, "train the missing runs (false: evaluate the finished ones, train nothing — "
+                               "for runs trained elsewhere, e.g. several at a time)")
 
 
 TABLE_METHODS = {1: ("baseline", "feedback", "semi25", "semi75"), 2: ("baseline", "feedback", "semi25", "semi75"),
@@ -111,7 +114,7 @@ def ensure_run(a, method, seed) -> str:
             raise UserError(f"{d} was trained with other settings than this table's ({why}); move it away, "
                             "or give the table the same train_args and total_steps")
         return d
-    if a["only_report"]:
+    if a["only_report"] or not a["train"]:
         raise FileNotFoundError(d)
     cmd = [sys.executable, "-m", "gtajax.train", f"curriculum={method}", f"seed={seed}",
            f"total_steps={a['total_steps']}", f"out={d}", "quiet=true", *a["train_args"].split()]

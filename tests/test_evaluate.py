@@ -296,4 +296,8 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     assert (res / "metrics" / "feedback-s0.jsonl").read_text() == (run / "metrics.jsonl").read_text()
     assert (res / "metrics" / "feedback-s0.config.yaml").read_text() == (run / "config.yaml").read_text()
     assert "records" not in json.loads((res / "evals" / "feedback-s0.json").read_text())["results"][0]
+    # train=false: the finished run counts, the missing ones are missing (nothing is trained)
+    missing = []
+    reps = tables.collect(dict(a, train=False), ("feedback", "semi25"), missing=missing)
+    assert len(reps["feedback"]) == 1 and reps["semi25"] == [] and missing == ["semi25 s0"]
 
