@@ -1,6 +1,6 @@
 """Start-up of the main command and of ``gymnasium.make`` (issue 25, "the first minute").
 
-``python -m gtajax.train curriculum=semi25`` (the defaults: 512 envs, 32 px, the ten both-seen
+``python -m gtajax.train curriculum=semi25`` (the defaults: 256 envs, 32 px, the ten both-seen
 kitchens) runs as a user runs it, twice in a row:
 
 - ``cold``: empty compile and bank caches (fresh folders via ``GTAJAX_COMPILE_CACHE`` and

@@ -90,6 +90,7 @@ def test_parse_config_defaults_and_overrides():
     assert cfg.out == os.path.join("runs", "semi75-s3")
     d = parse_config([])
     assert d.total_steps == 10_000_000 and d.split == "both_seen" and d.scenes == "builtin"
+    assert (d.num_envs, d.num_steps, d.num_minibatches) == (256, 64, 16)
     assert (d.update_epochs, d.gamma, d.gae_lambda, d.clip_eps, d.vf_coef, d.ent_coef, d.max_grad_norm) == \
         (2, 0.99, 0.95, 0.1, 0.5, 0.01, 0.5)
 

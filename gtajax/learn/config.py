@@ -36,8 +36,9 @@ class TrainConfig:
                                    "(feedback mode and teacher probability η)")
     seed: int = option(0, "PRNG seed (params, env, actions, minibatches)")
     total_steps: int = option(10_000_000, "environment steps to train for (rounded down to whole updates)")
-    num_envs: int = option(512, "parallel environments (split over the devices)")
-    num_steps: int = option(32, "rollout length per update (steps per env); BPTT length")
+    num_envs: int = option(256, "parallel environments (split over the devices)")
+    num_steps: int = option(64, "rollout length per update (steps per env); BPTT length (64: issue 22's "
+                                "trials T0-T2; the original 128)")
     num_minibatches: int = option(16, "minibatches per epoch (each = num_envs/num_minibatches whole sequences)")
     update_epochs: int = option(2, "PPO epochs per update (2: one Adam step per 512 samples, the original's "
                                    "ratio; beat 4 in issue 22's trials)")
