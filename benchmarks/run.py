@@ -228,9 +228,9 @@ def headline(out: Path) -> str:
                          "≥ 2× (rgb)" if "rgb" in peer else ""))
     if s.get("train_steps_per_s"):
         tps = sc.get("train_steps_per_s", {})
-        d = TrainConfig()
-        rows.append((f"PPO training, the defaults ({d.num_envs} envs × {d.num_steps} steps, {d.update_epochs} epochs), "
-                     "env steps/s on 2 devices (1)",
+        d = s.get("train_settings") or {}  # what the benchmark trained, not today's defaults
+        rows.append((f"PPO training, the defaults ({d.get('num_envs', '?')} envs × {d.get('num_steps', '?')} steps, "
+                     f"{d.get('update_epochs', '?')} epochs), env steps/s on 2 devices (1)",
                      f"{k(s['train_steps_per_s'])} ({k(tps.get('1'))}) ⇒ {f(s.get('minutes_per_10M'), '.1f')} min per 10M",
                      "10M ≤ 20 min"))
         if sc.get("train_flop_fraction"):
