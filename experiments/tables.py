@@ -38,7 +38,7 @@ from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
 from gtajax.evaluate.report import made_by_pool
 from gtajax.learn.config import config_dict, config_from_dict, run_identity
-from gtajax.run.folder import read_yaml
+from gtajax.run.folder import identity_diff, read_yaml
 from gtajax.train import parse_config
 
 
@@ -84,9 +84,7 @@ def _differs(a, method, seed, path) -> str:
         have = run_identity(config_dict(config_from_dict(read_yaml(path) or {}, where=f" in {path}")))
     except UserError as e:  # e.g. a run of an encoder this gtajax no longer has
         return str(e)
-    want = _wanted_identity(a, method, seed)
-    return "; ".join(f"{k}: {have.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(have) | set(want))
-                     if have.get(k) != want.get(k))
+    return identity_diff(have, _wanted_identity(a, method, seed))
 
 
 def _finished(run_dir) -> bool:
@@ -143,8 +141,13 @@ def _archived_report(a, method, seed, noise=False) -> dict | None:
     return _matching(_archived(a, method, seed, noise), _want(a, noise))
 
 
+def _archived_training(a, method, seed, suffix) -> str:
+    """Where a run's learning curve (``.jsonl``) or config (``.config.yaml``) is kept under ``results``."""
+    return os.path.join(a["results"], "metrics", f"{method}-s{seed}{suffix}")
+
+
 def _archived_config(a, method, seed) -> str:
-    return os.path.join(a["results"], "metrics", f"{method}-s{seed}.config.yaml")
+    return _archived_training(a, method, seed, ".config.yaml")
 
 
 def _matching(path, want) -> dict | None:
@@ -248,12 +251,11 @@ def _archive_training(a, method, seed, run_dir) -> None:
     ``results/metrics/<method>-s<seed>.{jsonl,config.yaml}`` beside its evaluation report."""
     import shutil
 
-    dest = os.path.join(a["results"], "metrics")
-    os.makedirs(dest, exist_ok=True)
+    os.makedirs(os.path.join(a["results"], "metrics"), exist_ok=True)
     for src, suffix in (("metrics.jsonl", ".jsonl"), ("config.yaml", ".config.yaml")):
         path = os.path.join(run_dir, src)
         if os.path.exists(path):
-            out = os.path.join(dest, f"{method}-s{seed}{suffix}")
+            out = _archived_training(a, method, seed, suffix)
             with open(path, "rb") as src_f:
                 atomic_write(out, lambda f: shutil.copyfileobj(src_f, f))
 

@@ -264,7 +264,6 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch, a
     assert tables._archived_report(dict(a, train_args="update_epochs=7"), "baseline", 0) is not None
 
 
-
 def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     """A finished run with a matching eval.json: the tables use it as is (nothing run) and keep
     its report, learning curve and config under results/."""

@@ -31,7 +31,8 @@ def read_yaml(path: str):
         raise UserError(f"unreadable {path}: {type(e).__name__}") from None
 
 
-def _diff(a: dict, b: dict) -> str:
+def identity_diff(a: dict, b: dict) -> str:
+    """The first keys where two run identities differ, ``key: a vs b`` (one line)."""
     keys = sorted(set(a) | set(b))
     diffs = [f"{k}: {a.get(k)!r} vs {b.get(k)!r}" for k in keys if a.get(k) != b.get(k)]
     return "; ".join(diffs[:3]) + (" …" if len(diffs) > 3 else "")
@@ -65,7 +66,7 @@ def inspect(cfg, cfgd) -> tuple[str, object]:
     if has_cfg and not isinstance(on_disk, dict):
         raise UserError(f"{cfg_path} is not a gtajax run configuration; choose another out")
     same = has_cfg and run_identity(on_disk) == run_identity(cfgd)
-    differs = f"{out!r} holds a different run ({_diff(run_identity(on_disk), run_identity(cfgd))})" if has_cfg else ""
+    differs = f"{out!r} holds a different run ({identity_diff(run_identity(on_disk), run_identity(cfgd))})" if has_cfg else ""
     logged = len(read_metrics(out))
     if cfg.resume:
         if has_cfg and not same:
@@ -78,7 +79,7 @@ def inspect(cfg, cfgd) -> tuple[str, object]:
         saved = ckpt[1].get("config")
         if not isinstance(saved, dict) or run_identity(saved) != run_identity(cfgd):
             raise UserError(f"resume=true but the checkpoint in {out!r} is of a different run "
-                            f"({_diff(run_identity(saved if isinstance(saved, dict) else {}), run_identity(cfgd))})")
+                            f"({identity_diff(run_identity(saved if isinstance(saved, dict) else {}), run_identity(cfgd))})")
         return "resume", ckpt
     if has_ck:
         if same:
