@@ -53,7 +53,7 @@ class Options:
     curriculum: str = option("semi25", "the training's curriculum")
     envs: list[int] = option([512, 1024, 2048], "num_envs of the configs")
     resolutions: list[int] = option([32], "resolutions of the configs")
-    num_steps: int = option(32, "rollout steps per update")
+    num_steps: int = option(0, "rollout steps per update (0 = TrainConfig's default)")
     minibatch: int = option(0, "samples per minibatch (0 = use num_minibatches)")
     num_minibatches: int = option(0, "minibatches per epoch (0 = TrainConfig's default)")
     updates: int = option(3, "timed updates per config")
@@ -76,6 +76,21 @@ def train_overrides(text: str) -> list[str]:
     return [x for x in items if x.strip()]
 
 
+def config_args(args, resolution, num_envs) -> list[str]:
+    """The ``python -m gtajax.train`` keys of one benchmarked config: TrainConfig's defaults
+    (``num_steps``, ``num_minibatches`` when 0) at this resolution and env count, then ``set=``."""
+    from gtajax.learn.trainer import TrainConfig
+
+    num_steps = args.num_steps or TrainConfig().num_steps
+    M = (max(1, (num_envs * num_steps) // args.minibatch) if args.minibatch
+         else args.num_minibatches or TrainConfig().num_minibatches)
+    dl = [f"curriculum={args.curriculum}", f"num_envs={num_envs}", f"num_steps={num_steps}",
+          f"num_minibatches={M}", f"resolution={resolution}", f"total_steps={args.total_steps}", "out=/dev/null"]
+    if args.kitchens:
+        dl.append("kitchens=[" + ",".join(args.kitchens) + "]")
+    return dl + train_overrides(args.set)
+
+
 def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -90,14 +105,8 @@ def bench_one(args, resolution, num_envs):
     from gtajax.learn.policy import num_params
     from gtajax.train import parse_config
 
-    M = (max(1, (num_envs * args.num_steps) // args.minibatch) if args.minibatch
-         else args.num_minibatches or T.TrainConfig().num_minibatches)
-    dl = [f"curriculum={args.curriculum}", f"num_envs={num_envs}", f"num_steps={args.num_steps}",
-          f"num_minibatches={M}", f"resolution={resolution}", f"total_steps={args.total_steps}", "out=/dev/null"]
-    if args.kitchens:
-        dl.append("kitchens=[" + ",".join(args.kitchens) + "]")
-    dl += train_overrides(args.set)
-    cfg = parse_config(dl)
+    cfg = parse_config(config_args(args, resolution, num_envs))
+    M = cfg.num_minibatches
     t0 = time.perf_counter()
     tr = T.make_train(cfg)
     state = tr.init(jax.random.PRNGKey(0))

@@ -50,6 +50,22 @@ def test_train_runs_at_one_and_two_devices(tmp_path):
     assert _keys(argv)["no_env_sweep"] == "true"
 
 
+def test_suite_trains_at_the_default_rollout(tmp_path):
+    """The suite's training row is the default configuration: envs, rollout length, minibatches
+    and epochs all TrainConfig's (the benchmark once kept its own 32-step rollout)."""
+    from benchmarks.bench_train import Options, config_args
+    from gtajax.cli import parse_kv
+    from gtajax.learn.trainer import TrainConfig
+    from gtajax.train import parse_config
+
+    d = TrainConfig()
+    for _, argv in _commands("train", False, tmp_path):
+        args = Options(**parse_kv(argv[3:], Options))
+        cfg = parse_config(config_args(args, 32, args.envs[0]))
+        assert (cfg.num_envs, cfg.num_steps, cfg.num_minibatches, cfg.update_epochs) == \
+            (d.num_envs, d.num_steps, d.num_minibatches, d.update_epochs)
+
+
 def test_every_command_parses_as_its_benchmark_reads_it(tmp_path):
     """The suite's command lines are ``key=value`` arguments that each benchmark's spec accepts."""
     import importlib
