@@ -157,13 +157,18 @@ REMOVED_LEVERS = {
 }
 
 
+def _neutral_removed(k, v) -> bool:
+    """Whether ``k`` is a removed lever at its neutral value: a run that trained as today's does."""
+    return k in REMOVED_LEVERS and v == REMOVED_LEVERS[k][0]
+
+
 def drop_removed_keys(d: dict) -> dict:
     cnn = d["perception"] is not True if "perception" in d else ("encoder" in d or "encoder_patches" in d)
     if cnn:
         raise UserError(f"this run was trained with the from-scratch CNN encoder, which this gtajax cannot read: "
                         f"{REMOVED_WHY} (read it with gtajax at commit c31e7e0 or older)")
-    for k, (neutral, why, last) in REMOVED_LEVERS.items():
-        if k in d and d[k] != neutral:
+    for k, (_, why, last) in REMOVED_LEVERS.items():
+        if k in d and not _neutral_removed(k, d[k]):
             raise UserError(f"this run was trained with {k}={d[k]!r}, which this gtajax no longer has: {why} "
                             f"(read it with gtajax at commit {last} or older)")
     return {k: v for k, v in d.items() if k not in REMOVED_KEYS and k not in REMOVED_LEVERS}
@@ -205,6 +210,6 @@ def run_identity(d: dict) -> dict:
     identities train the same numbers."""
     if d.get("perception") is True:  # a frozen-encoder run written before the removed keys went
         d = {k: v for k, v in d.items() if k not in REMOVED_KEYS}
-    d = {k: v for k, v in d.items() if not (k in REMOVED_LEVERS and d[k] == REMOVED_LEVERS[k][0])}
+    d = {k: v for k, v in d.items() if not _neutral_removed(k, v)}
     full = {**config_dict(TrainConfig()), **d}
     return {k: norm(v) for k, v in full.items() if k not in VOLATILE_KEYS and k not in PROCESS_KEYS}
