@@ -295,7 +295,19 @@ def table1(a, reps, cmd):
                 cells.append(f"{_cell(st)} ({p[key][i]})")
         data[f"{'present' if teacher else 'absent'}/{m}"] = d
         rows.append(f"| {'present' if teacher else 'absent'} | {m} | " + " | ".join(cells) + " |")
-    return _header(1, "SR / SPL (%) — gtajax (paper)", a, cmd) + rows, data
+    return _header(1, "SR / SPL (%) — gtajax (paper)", a, cmd) + rows + _by_seed(data, "sr"), data
+
+
+def _by_seed(data, key):
+    """The table's ``key`` cells seed by seed (what a mean ± std hides: a method whose seeds land
+    in different optima), in seed order over the seeds that have a report."""
+    rows = ["", f"{key.upper()} (%) per seed, in seed order (the seeds that have a report):", "",
+            "| row | " + " | ".join(SPLITS) + " |", "|---|" + "---|" * len(SPLITS)]
+    for name, d in data.items():
+        cells = ["–" if d[f"{key}/{s}"] is None else ", ".join(f"{v * 100:.1f}" for v in d[f"{key}/{s}"]["values"])
+                 for s in SPLITS]
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return rows
 
 
 def table2(a, reps, cmd):

@@ -138,6 +138,9 @@ def test_table_writer_matches_records(loaded, tmp_path):
         cell = data[key]["sr/both_seen"]
         assert cell["mean"] == pytest.approx(np.mean(per_seed)) and cell["n"] == 2
         assert cell["std"] == pytest.approx(np.std(per_seed, ddof=1))
+        # the per-seed rows show each seed's own SR, in seed order
+        row = next(ln for ln in lines if ln.startswith(f"| {key} |"))
+        assert row.split(" | ")[1] == ", ".join(f"{100 * v:.1f}" for v in per_seed)
     assert any("present | feedback" in ln for ln in lines) and "Table 1" in lines[0]
     _, d3 = tables.table3(a, {"feedback": reports}, "cmd")
     per_seed = [_independent(next(r for r in rep["results"] if r["teacher_present"])["records"])["ask_pct"]
