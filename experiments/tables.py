@@ -304,10 +304,13 @@ def _by_seed(data, key):
     rows = ["", f"{key.upper()} (%) per seed, in seed order (the seeds that have a report):", "",
             "| row | " + " | ".join(SPLITS) + " |", "|---|" + "---|" * len(SPLITS)]
     for name, d in data.items():
-        cells = ["–" if d[f"{key}/{s}"] is None else ", ".join(f"{v * 100:.1f}" for v in d[f"{key}/{s}"]["values"])
-                 for s in SPLITS]
-        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+        rows.append(f"| {name} | " + " | ".join(_seeds_cell(d[f"{key}/{s}"]) for s in SPLITS) + " |")
     return rows
+
+
+def _seeds_cell(s, scale=100.0, digits=1):
+    """:func:`_cell`'s per-seed twin: each seed's value, in seed order."""
+    return "–" if s is None else ", ".join(f"{v * scale:.{digits}f}" for v in s["values"])
 
 
 def table2(a, reps, cmd):
