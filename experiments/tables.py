@@ -2,7 +2,9 @@
 
 For every table it needs, this trains the runs (``python -m gtajax.train``), evaluates them
 (``python -m gtajax.evaluate``) and writes ``experiments/results/table<N>.md`` and ``.json``:
-mean ± standard deviation over seeds beside the paper's numbers, with the command and the commit.
+mean ± standard deviation over seeds beside the paper's numbers, with the command and the commit;
+with ``table=all`` also ``runs.md``, one row per run behind them, with the command and commits that
+trained and evaluated it (:mod:`experiments.runs_table`).
 
 It resumes where it stopped: a finished run (its checkpoint says ``finished``) is reused, an
 unfinished one continues with ``resume=true``, an evaluation whose ``eval.json`` matches the
@@ -33,7 +35,7 @@ import subprocess
 import sys
 import time
 
-from experiments import paper
+from experiments import paper, runs_table
 from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
 from gtajax.evaluate.report import made_by_pool
@@ -399,6 +401,12 @@ def _run(a: dict, argv: list[str]) -> int:
             f.write("\n".join(lines) + "\n")
         with open(os.path.join(a["results"], f"table{n}.json"), "w") as f:
             json.dump({"command": cmd, "commit": git_commit(), "settings": a, "data": data}, f, indent=1)
+        print(f"wrote {md}")
+    if a["table"] == "all":  # the runs behind all four tables, one row each (a single table's would be partial)
+        union = {k: v for reps in collected.values() for k, v in reps.items()}
+        md = os.path.join(a["results"], "runs.md")
+        with open(md, "w") as f:
+            f.write("\n".join(runs_table.lines(union, SPLITS, cmd, git_commit())) + "\n")
         print(f"wrote {md}")
     print(f"done in {(time.time() - t0) / 60:.1f} min")
     return 0

@@ -69,6 +69,7 @@ from gtajax.learn.config import (CURRICULA, PROCESS_KEYS, REMOVED_KEYS, REMOVED_
                                  ConfigError, TrainConfig, check_config, config_from_dict, drop_removed_keys,
                                  make_config, norm)
 from gtajax.run.folder import CONFIG, read_yaml
+from gtajax.run.provenance import command_line
 
 EXIT_USAGE = 2
 
@@ -179,7 +180,7 @@ def main(argv=None) -> int:
         # configuration's checks (a user's mistake is reported without waiting for JAX)
         from gtajax.run.loop import run
 
-        return run(cfg)
+        return run(cfg, command_line("gtajax.train", argv))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE

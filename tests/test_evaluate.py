@@ -117,6 +117,9 @@ def test_gamma_from_the_baseline(runs):
                      teacher="absent", chunk=20, quiet=True))
     rep = json.loads(open(os.path.join(runs["baseline"], "eval.json")).read())
     assert rep["results"][0]["metrics"]["all_dlambda"] == avg  # the same episodes
+    # the report carries how the run was trained: its one start's command, from its checkpoint
+    (start,) = rep["training"]
+    assert start["command"].startswith("python -m gtajax.train curriculum=baseline") and start["from_update"] == 0
     assert baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
     # another seed's episodes are not those of the report: evaluated again
     assert baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"

@@ -81,6 +81,45 @@ def test_tables_note_the_missing_cells(tmp_path, capsys, archive_config):
     assert (tmp_path / "results" / "table1.md").exists()
 
 
+def test_runs_table_one_row_per_report(tmp_path, archive_config):
+    """``table=all`` also writes runs.md: one row per report, SR with / without the teacher, and
+    the command and commits of the run's training (its provenance, carried by the report) and of
+    its evaluation; a run without provenance says so rather than showing a guess."""
+    from experiments import runs_table, tables
+
+    a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=1, table="all", only_report=True,
+             runs=str(tmp_path / "runs"), results=str(tmp_path / "results"))
+    keys = ("sr", "spl", "mean_length", "ask_pct", "consecutive_pct", "vapid_pct", "insignificant_pct",
+            "nav_dlambda", "ask_dlambda", "all_dlambda")
+
+    def report(method, sr_with, sr_without, training=None):
+        rows = [{"split": s, "teacher_present": t, "pool": 256,
+                 "metrics": {**{k: 1.0 for k in keys}, "sr": sr_with if t else sr_without, "mean_length": 40.0}}
+                for s in tables.SPLITS for t in ((False,) if method == "baseline" else (True, False))]
+        rep = {"curriculum": method, "train_seed": 0, "commit": "e0e0e0e", "gamma": 0.1,
+               "eval": {"episodes": a["episodes"], "noise": False}, "results": rows}
+        return rep if training is None else dict(rep, training=training)
+
+    starts = [{"command": "python -m gtajax.train curriculum=semi25 seed=0", "commit": "abc1234", "from_update": 0},
+              {"command": "python -m gtajax.train curriculum=semi25 seed=0 resume=true", "commit": "def5678",
+               "from_update": 50}]
+    for method, rep in (("baseline", report("baseline", 0, 0.29)), ("semi25", report("semi25", 0.55, 0.303, starts))):
+        tables._archive(a, method, 0, False, rep)
+        archive_config(tables, a, method, 0)
+    assert tables._run(a, ["table=all"]) == 0
+    text = (tmp_path / "results" / "runs.md").read_text()
+    row = {ln.split(" | ")[0].lstrip("| "): ln for ln in text.splitlines() if ln.startswith("| ") and "-s0" in ln}
+    assert set(row) == {"baseline-s0", "semi25-s0"}
+    assert "| 29.0 |" in row["baseline-s0"] and runs_table.NOT_RECORDED in row["baseline-s0"]
+    assert "| 55.0 / 30.3 |" in row["semi25-s0"]
+    assert "`python -m gtajax.train curriculum=semi25 seed=0 (resumed at update 50)`" in row["semi25-s0"]
+    assert "abc1234, def5678; e0e0e0e" in row["semi25-s0"]
+    # one table alone leaves runs.md as it was (it would list only that table's runs)
+    (tmp_path / "results" / "runs.md").unlink()
+    assert tables._run(dict(a, table="1"), ["table=1"]) == 0
+    assert not (tmp_path / "results" / "runs.md").exists()
+
+
 def test_bench_run_reports_missing_peers(tmp_path, monkeypatch, capsys):
     """``benchmarks.run only=peers`` where no peer is installed: one line naming them, exit 2
     (the summary is still written); with a measured peer it succeeds."""

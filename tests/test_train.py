@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -312,6 +313,14 @@ def test_end_to_end_writes_every_file(run_a):
     assert all(np.isfinite(r["loss"]) for r in rows)
     meta = json.loads((run_a / "checkpoint.json").read_text())
     assert meta["update"] == 16 and meta["finished"] is True and meta["config"]["seed"] == 0
+    # where the run came from: one start, the command as given, this checkout's commit
+    from gtajax.cli import git_commit
+
+    (start,) = meta["provenance"]
+    words = shlex.split(start["command"])  # a command a shell can run again
+    assert words[:3] == ["python", "-m", "gtajax.train"] and words[3:] == TINY + [f"out={run_a}"]
+    assert start["from_update"] == 0 and start["devices"] == meta["devices"]
+    assert start["commit"].split("+")[0] == git_commit()
     with np.load(run_a / "checkpoint.npz", allow_pickle=False) as z:
         files = set(z.files)
     for prefix in ("state/train/params/", "state/train/opt/", "state/train/key", "state/train/env_state/",
@@ -337,6 +346,9 @@ def test_kill_and_resume_is_bit_identical(run_a, tmp_path, jax_cache):
     for k in pa:
         assert np.array_equal(pa[k], pb[k]), k
     assert metric_rows(run_a) == metric_rows(out)
+    # both starts are on record: the first from update 0, the resumption from its checkpoint's
+    starts = json.loads((out / "checkpoint.json").read_text())["provenance"]
+    assert [(e["from_update"], e["command"].endswith("resume=true")) for e in starts] == [(0, False), (8, True)]
     # a finished run resumes to a no-op
     r = run_cli(TINY + [f"out={out}", "resume=true"], jax_cache)
     assert r.returncode == 0 and "already finished" in r.stdout

@@ -17,6 +17,7 @@ from gtajax.evaluate.episodes import evaluate_split
 from gtajax.evaluate.gamma import baseline_gamma
 from gtajax.evaluate.report import format_tables, split_progress
 from gtajax.evaluate.run_policy import load_run
+from gtajax.run import provenance
 
 
 def _settings(a: dict, ecfg) -> tuple[tuple[bool, ...], str | None]:
@@ -67,6 +68,8 @@ def run(a: dict, xla_cache: bool = False) -> dict:
     report = {"run": os.path.abspath(a["run"]), "curriculum": cfg.curriculum, "train_seed": cfg.seed,
               "policy": "uniform random" if a["random"] else "trained",
               "trained_steps": meta.get("env_steps"),
+              # the command and commit of each stretch of the training (gtajax.run.provenance)
+              "training": provenance.carried(meta),
               # the settings as given, but with the γ actually used (a baseline's, when one was given)
               "eval": {**a, "splits": ",".join(a["splits"]), "gamma": gamma},
               "feedback": feedback or ecfg.feedback, "gamma": gamma, "gamma_source": gamma_source,

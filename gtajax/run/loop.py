@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from gtajax import checkpoint as ckpt_lib
 from gtajax import compile_cache, progress
-from gtajax.run import folder
+from gtajax.run import folder, provenance
 from gtajax.checkpoint import FORMAT
 from gtajax.cli import EXIT_INTERRUPTED, UserError, check_writable
 from gtajax.learn import trainer as T
@@ -78,7 +78,7 @@ def _all_finite_fn():
     return all_finite
 
 
-def run(cfg) -> int:
+def run(cfg, command: str = "") -> int:
 
     progress.enter_phase("setup")
     xla_cache = compile_cache.enable()
@@ -116,13 +116,13 @@ def run(cfg) -> int:
             raise UserError(f"cannot create out={out!r}: {e.strerror}") from None
         lock = RunLock(out).acquire()
     try:
-        return _run_locked(cfg, cfgd, devices, is_main, created)
+        return _run_locked(cfg, cfgd, devices, is_main, created, command)
     finally:
         if lock is not None:
             lock.release()
 
 
-def _run_locked(cfg, cfgd, devices, is_main, created) -> int:
+def _run_locked(cfg, cfgd, devices, is_main, created, command) -> int:
     """The run in its locked folder: the folder's files, the build, the state (restored or new),
     the compile, then the training loop (:class:`_Loop`)."""
     out = cfg.out
@@ -150,7 +150,10 @@ def _run_locked(cfg, cfgd, devices, is_main, created) -> int:
     with progress.phase("compiling the update", done="compiled"):
         update = tr.update.lower(state, tr.env_params).compile()
     compile_s = time.perf_counter() - t0
-    loop = _Loop(cfg, cfgd, tr, len(devices), is_main, start_update, ckpt is not None, window)
+    # this start's command and code, after the earlier starts' (gtajax.run.provenance)
+    history = provenance.carried(ckpt[1] if ckpt is not None else None) + [
+        provenance.entry(command or "(in-process gtajax.run.loop.run)", start_update, len(devices), jax.__version__)]
+    loop = _Loop(cfg, cfgd, tr, len(devices), is_main, start_update, ckpt is not None, window, history)
     return loop.run(state, update, build_s, compile_s)
 
 
@@ -200,8 +203,9 @@ class _Loop:
     ``log_every`` updates, the checkpoint every ``checkpoint_every`` (and at the end, and on
     Ctrl-C)."""
 
-    def __init__(self, cfg, cfgd, tr, num_devices, is_main, start_update, resumed, window):
+    def __init__(self, cfg, cfgd, tr, num_devices, is_main, start_update, resumed, window, history):
         self.cfg, self.cfgd, self.tr, self.num_devices, self.is_main = cfg, cfgd, tr, num_devices, is_main
+        self.history = history  # the run's provenance entries, this start's last
         self.start_update, self.window = start_update, window
         self.last_saved = start_update if resumed else None  # the update of the newest checkpoint
         self.recent_sr = self.recent_ask = float("nan")
@@ -224,7 +228,8 @@ class _Loop:
         arrays.update({f"window/{k}": np.asarray(v, np.float64) for k, v in self.window.items()})
         meta = {"format": FORMAT, "update": u, "env_steps": u * tr.steps_per_update,
                 "num_updates": tr.num_updates, "finished": finished, "devices": self.num_devices,
-                "config": self.cfgd, "jax": jax.__version__, "embeddings": "gtajax/env/data/language_table.npz"}
+                "config": self.cfgd, "jax": jax.__version__, "embeddings": "gtajax/env/data/language_table.npz",
+                provenance.KEY: self.history}
         ckpt_lib.save_checkpoint(self.cfg.out, arrays, meta)
         self.last_saved = u
 
