@@ -328,6 +328,32 @@ def test_end_to_end_writes_every_file(run_a):
         assert any(f.startswith(prefix) for f in files), prefix
 
 
+def test_code_version_names_the_package_state(tmp_path):
+    """A run's commit is the checkout's, +dirty only when the package's own tracked files changed
+    (results written beside it do not count); '' outside git."""
+    from gtajax.run.provenance import code_version
+
+    repo, pkg = tmp_path / "repo", tmp_path / "repo" / "gtajax"
+    pkg.mkdir(parents=True)
+    (pkg / "core.py").write_text("x = 1\n")
+    (repo / "results.md").write_text("SR 30\n")
+    git = lambda *a: subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *a], cwd=repo,  # noqa: E731
+                                    check=True, capture_output=True)
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "one")
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True).stdout.strip()
+    assert code_version(str(pkg)) == head
+    (repo / "results.md").write_text("SR 31\n")  # a result, not the code
+    (pkg / "new_untracked.py").write_text("")
+    assert code_version(str(pkg)) == head
+    (pkg / "core.py").write_text("x = 2\n")
+    assert code_version(str(pkg)) == head + "+dirty"
+    outside = tmp_path / "plain"
+    outside.mkdir()
+    assert code_version(str(outside)) == ""
+
+
 def test_kill_and_resume_is_bit_identical(run_a, tmp_path, jax_cache):
     out = tmp_path / "B"
     # checkpoints at 4 and 8; SIGKILL right after update 10 was logged (lines 9-10 are orphans)

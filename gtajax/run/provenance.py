@@ -9,8 +9,9 @@ table's number can be traced to the exact command and commit that trained it::
      "from_update": 0, "started": "2026-12-21T18:05:01Z", "gtajax": "0.1.0", "jax": "0.10.2",
      "devices": 2}
 
-``commit`` is the checkout's short hash with ``+dirty`` when tracked files differ from it, or ''
-outside a git checkout (an installed wheel: ``gtajax`` then names the version).  No JAX here.
+``commit`` is the checkout's short hash with ``+dirty`` when the package's tracked files differ
+from it, or '' outside a git checkout (an installed wheel: ``gtajax`` then names the version).
+No JAX here.
 """
 from __future__ import annotations
 
@@ -20,22 +21,26 @@ import shlex
 import subprocess
 import time
 
-from gtajax.cli import git_commit
-
 KEY = "provenance"  # the checkpoint metadata's key
 
 
-def code_version() -> str:
-    """The checkout's short commit, ``+dirty`` when tracked files were changed ('' outside git)."""
-    commit = git_commit()
-    if not commit:
-        return ""
+PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the gtajax/ folder
+
+
+def code_version(package: str = PACKAGE) -> str:
+    """The short commit of the checkout holding ``package``, ``+dirty`` when the package's tracked
+    files (``gtajax/``, the code that trains) differ from it; '' outside git.  Results and notes
+    changed beside the package do not make a run's code dirty."""
     try:
-        r = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
-                           cwd=os.path.dirname(os.path.abspath(__file__)), timeout=10)
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=package,
+                              timeout=10)
+        if head.returncode != 0 or not head.stdout.strip():
+            return ""
+        r = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], capture_output=True,
+                           text=True, cwd=package, timeout=10)
     except (OSError, subprocess.SubprocessError):
-        return commit
-    return commit + ("+dirty" if r.returncode == 0 and r.stdout.strip() else "")
+        return ""
+    return head.stdout.strip() + ("+dirty" if r.returncode == 0 and r.stdout.strip() else "")
 
 
 def package_version() -> str:
