@@ -4,7 +4,8 @@ For every table it needs, this trains the runs (``python -m gtajax.train``), eva
 (``python -m gtajax.evaluate``) and writes ``experiments/results/table<N>.md`` and ``.json``:
 mean ± standard deviation over seeds beside the paper's numbers, with the command and the commit;
 with ``table=all`` also ``runs.md``, one row per run behind them, with the command and commits that
-trained and evaluated it (:mod:`experiments.runs_table`).
+trained and evaluated it (:mod:`experiments.runs_table`), and ``summary.md``, Tables I and IV's
+success rates in one short table (:mod:`experiments.summary`).
 
 It resumes where it stopped: a finished run (its checkpoint says ``finished``) is reused, an
 unfinished one continues with ``resume=true``, an evaluation whose ``eval.json`` matches the
@@ -35,7 +36,7 @@ import subprocess
 import sys
 import time
 
-from experiments import paper, runs_table
+from experiments import paper, runs_table, summary
 from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
 from gtajax.evaluate.report import made_by_pool
@@ -394,8 +395,10 @@ def _run(a: dict, argv: list[str]) -> int:
             print(f"note: table {n} has no report for {', '.join(missing)} (shown as –)", file=sys.stderr)
         collected[n] = reps
     os.makedirs(a["results"], exist_ok=True)
+    datas = {}
     for n, reps in collected.items():
         lines, data = {1: table1, 2: table2, 3: table3, 4: table4}[n](a, reps, cmd)
+        datas[n] = data
         md = os.path.join(a["results"], f"table{n}.md")
         with open(md, "w") as f:
             f.write("\n".join(lines) + "\n")
@@ -404,10 +407,12 @@ def _run(a: dict, argv: list[str]) -> int:
         print(f"wrote {md}")
     if a["table"] == "all":  # the runs behind all four tables, one row each (a single table's would be partial)
         union = {k: v for reps in collected.values() for k, v in reps.items()}
-        md = os.path.join(a["results"], "runs.md")
-        with open(md, "w") as f:
-            f.write("\n".join(runs_table.lines(union, SPLITS, cmd, git_commit())) + "\n")
-        print(f"wrote {md}")
+        for name, text in (("runs.md", runs_table.lines(union, SPLITS, cmd, git_commit())),
+                           ("summary.md", summary.lines(datas, cmd, git_commit()))):
+            md = os.path.join(a["results"], name)
+            with open(md, "w") as f:
+                f.write("\n".join(text) + "\n")
+            print(f"wrote {md}")
     print(f"done in {(time.time() - t0) / 60:.1f} min")
     return 0
 

@@ -84,7 +84,8 @@ def test_tables_note_the_missing_cells(tmp_path, capsys, archive_config):
 def test_runs_table_one_row_per_report(tmp_path, archive_config):
     """``table=all`` also writes runs.md: one row per report, SR with / without the teacher, and
     the command and commits of the run's training (its provenance, carried by the report) and of
-    its evaluation; a run without provenance says so rather than showing a guess."""
+    its evaluation; a run without provenance says so rather than showing a guess. And summary.md,
+    the success rates at a glance."""
     from experiments import runs_table, tables
 
     a = dict(dataclasses.asdict(tables.TablesArgs()), seeds=1, table="all", only_report=True,
@@ -114,10 +115,16 @@ def test_runs_table_one_row_per_report(tmp_path, archive_config):
     assert "| 55.0 / 30.3 |" in row["semi25-s0"]
     assert "`python -m gtajax.train curriculum=semi25 seed=0 (resumed at update 50)`" in row["semi25-s0"]
     assert "abc1234, def5678; e0e0e0e" in row["semi25-s0"]
-    # one table alone leaves runs.md as it was (it would list only that table's runs)
-    (tmp_path / "results" / "runs.md").unlink()
+    # summary.md: Table I's SR at a glance, one seed each (no ± for one seed), the paper beside
+    glance = (tmp_path / "results" / "summary.md").read_text()
+    assert "| Semi-25, teacher present | 1 | 55.0 (51.6) |" in glance
+    assert "| Semi-25, teacher absent | 1 | 30.3 (40.6) |" in glance and "| Baseline | 1 | 29.0 (35.2) |" in glance
+    assert "| Binary feedback, teacher present | 0 | – (32.8) |" in glance
+    # one table alone leaves runs.md and summary.md as they were (they would be partial)
+    for name in ("runs.md", "summary.md"):
+        (tmp_path / "results" / name).unlink()
     assert tables._run(dict(a, table="1"), ["table=1"]) == 0
-    assert not (tmp_path / "results" / "runs.md").exists()
+    assert not (tmp_path / "results" / "runs.md").exists() and not (tmp_path / "results" / "summary.md").exists()
 
 
 def test_bench_run_reports_missing_peers(tmp_path, monkeypatch, capsys):
