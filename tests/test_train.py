@@ -354,6 +354,20 @@ def test_code_version_names_the_package_state(tmp_path):
     assert code_version(str(outside)) == ""
 
 
+def test_provenance_summary_lines():
+    """runs.md's two cells from a run's starts: the first command and where it was resumed; each
+    commit once, in order; a run resumed from a checkpoint older than provenance says what is missing."""
+    from gtajax.run.provenance import summary
+
+    a = {"command": "python -m gtajax.train seed=0", "commit": "aaa", "from_update": 0}
+    b = {"command": "python -m gtajax.train seed=0 resume=true", "commit": "bbb", "from_update": 50}
+    assert summary([]) == ("", "")
+    assert summary([a, b, dict(b, from_update=90)]) == ("python -m gtajax.train seed=0 (resumed at update 50, 90)",
+                                                        "aaa, bbb")
+    assert summary([b]) == ("(updates 0–50 not recorded) python -m gtajax.train seed=0 resume=true", "bbb")
+    assert summary([dict(a, commit="")])[1].startswith("gtajax ")  # outside git: the version
+
+
 def test_kill_and_resume_is_bit_identical(run_a, tmp_path, jax_cache):
     out = tmp_path / "B"
     # checkpoints at 4 and 8; SIGKILL right after update 10 was logged (lines 9-10 are orphans)

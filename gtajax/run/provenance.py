@@ -71,11 +71,14 @@ def carried(meta: dict | None) -> list[dict]:
 
 
 def summary(entries: list[dict]) -> tuple[str, str]:
-    """(commands, commits) of a run in one line each: the first start's command, then ``+ resumed
-    at update N`` per later start; the distinct commits in order.  ('', '') when not recorded."""
+    """(commands, commits) of a run in one line each: the first start's command, then ``(resumed
+    at update N, …)``; the distinct commits in order.  ('', '') when not recorded; a first entry
+    that did not start at update 0 (a checkpoint older than provenance, resumed) says so."""
     if not entries:
         return "", ""
     cmd = entries[0].get("command", "")
+    if entries[0].get("from_update"):  # resumed from a checkpoint written before runs kept their provenance
+        cmd = f"(updates 0–{entries[0]['from_update']} not recorded) " + cmd
     if len(entries) > 1:
         cmd += " (resumed at update " + ", ".join(str(e.get("from_update")) for e in entries[1:]) + ")"
     commits = []
