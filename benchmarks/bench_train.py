@@ -95,23 +95,23 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench_one(args, resolution, num_envs):
+def _timed(f, updates, *a):
+    """Median seconds of ``f(*a)`` over ``max(2, updates - 1)`` calls after one warm-up call."""
     import jax
-    from jax.sharding import PartitionSpec as P
 
-    from benchmarks.xla_cost import program_cost
-    from gtajax.learn import trainer as T
-    from gtajax.learn import agent
-    from gtajax.learn.policy import num_params
-    from gtajax.train import parse_config
+    jax.block_until_ready(f(*a))
+    ts = []
+    for _ in range(max(2, updates - 1)):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*a))
+        ts.append(time.perf_counter() - t0)
+    return float(sorted(ts)[len(ts) // 2])
 
-    cfg = parse_config(config_args(args, resolution, num_envs))
-    M = cfg.num_minibatches
-    t0 = time.perf_counter()
-    tr = T.make_train(cfg)
-    state = tr.init(jax.random.PRNGKey(0))
-    jax.block_until_ready(state)
-    build_s = time.perf_counter() - t0
+
+def _time_updates(tr, state, updates):
+    """The fused update compiled (timed) and run ``updates`` times after a warm-up: (compiled
+    update, state, last metrics, compile s, median update s, CPU s per update)."""
+    import jax
 
     t0 = time.perf_counter()
     upd = tr.update.lower(state, tr.env_params).compile()
@@ -120,37 +120,23 @@ def bench_one(args, resolution, num_envs):
     jax.block_until_ready(state)
     times = []
     cpu0 = os.times()
-    for _ in range(args.updates):
+    for _ in range(updates):
         t0 = time.perf_counter()
         state, m = upd(state, tr.env_params)
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
     cpu1 = os.times()
-    cpu_per_update = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / args.updates
-    t_update = float(sorted(times)[len(times) // 2])
+    cpu_per_update = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / updates
+    return upd, state, m, compile_s, float(sorted(times)[len(times) // 2]), cpu_per_update
 
-    # ---- split: rollout (env + forward), learn, env alone
-    roll = tr.rollout.lower(state, tr.env_params).compile()
-    st2, traj, _ = roll(state, tr.env_params)
-    jax.block_until_ready(traj)
-    learn = tr.learn.lower(st2, traj, tr.env_params).compile()
 
-    def timed(f, *a):
-        out = f(*a)
-        jax.block_until_ready(out)
-        ts = []
-        for _ in range(max(2, args.updates - 1)):
-            t0 = time.perf_counter()
-            out = f(*a)
-            jax.block_until_ready(out)
-            ts.append(time.perf_counter() - t0)
-        return float(sorted(ts)[len(ts) // 2])
+def _env_only(tr, cfg):
+    """jit(shard_map(scan of the vmapped env step with random actions)) over the trainer's mesh:
+    the rollout's env alone, same batch, same devices."""
+    import jax
+    from jax.sharding import PartitionSpec as P
 
-    t_roll = timed(roll, state, tr.env_params)
-    t_learn = timed(learn, st2, traj, tr.env_params)
-    steps = tr.steps_per_update
-    obs_bytes = sum(x.nbytes for x in jax.tree.leaves(traj["obs"])) / steps  # global arrays: whole batch
-    del traj, st2
+    from gtajax.learn import trainer as T
 
     env, B, Tn, A = tr.env, cfg.num_envs, cfg.num_steps, tr.env.num_actions
     Bl = B // tr.num_devices
@@ -168,26 +154,52 @@ def bench_one(args, resolution, num_envs):
         es, out = jax.lax.scan(step, env_state, jax.random.split(key, Tn))
         return es, out
 
-    env_only = jax.jit(jax.shard_map(env_only_local, mesh=tr.mesh, in_specs=(P(T.AXIS), P(), P()),
-                                     out_specs=(P(T.AXIS), P(None, T.AXIS)), check_vma=False))
-    env_key = jax.random.PRNGKey(1)
-    env_c = env_only.lower(state.env_state, tr.env_params, env_key).compile()
-    t_env = timed(env_c, state.env_state, tr.env_params, env_key)
+    return jax.jit(jax.shard_map(env_only_local, mesh=tr.mesh, in_specs=(P(T.AXIS), P(), P()),
+                                 out_specs=(P(T.AXIS), P(None, T.AXIS)), check_vma=False))
 
-    # ---- the limit: FLOPs and bytes per env step of each compiled program (already compiled above)
-    # Under shard_map the compiled module is the per-device SPMD program, so XLA's cost analysis
-    # counts ONE device's share (checked: quick config, 16 envs, rollout 7.1e7 FLOPs at 1 device,
-    # 3.6e7 at 2; learn 4.7e8 vs 2.5e8 — a bit over half, since the replicated work, Adam and the
-    # gradient clipping, runs on every device). × devices = what the whole machine executes for
-    # the whole batch (replicated work counted once per device, as it is executed).
-    nd = tr.num_devices
+
+def _split_times(tr, cfg, state, updates):
+    """One update's parts, each compiled and timed alone: (programs {rollout, learn, env},
+    seconds {rollout, learn, env}, observation bytes per env step)."""
+    import jax
+
+    roll = tr.rollout.lower(state, tr.env_params).compile()
+    st2, traj, _ = roll(state, tr.env_params)
+    jax.block_until_ready(traj)
+    learn = tr.learn.lower(st2, traj, tr.env_params).compile()
+    t_roll = _timed(roll, updates, state, tr.env_params)
+    t_learn = _timed(learn, updates, st2, traj, tr.env_params)
+    obs_bytes = sum(x.nbytes for x in jax.tree.leaves(traj["obs"])) / tr.steps_per_update  # the whole batch
+    del traj, st2
+    env_key = jax.random.PRNGKey(1)
+    env_c = _env_only(tr, cfg).lower(state.env_state, tr.env_params, env_key).compile()
+    t_env = _timed(env_c, updates, state.env_state, tr.env_params, env_key)
+    return {"rollout": roll, "learn": learn, "env": env_c}, {"rollout": t_roll, "learn": t_learn, "env": t_env}, obs_bytes
+
+
+COST_PARTS = ("rollout", "learn", "env", "policy_forward", "total")
+
+
+def _costs(tr, state, progs):
+    """The limit: FLOPs and bytes per env step of each compiled program (``progs``, plus the
+    policy's own step), and the cost analysis's bookkeeping.
+
+    Under shard_map the compiled module is the per-device SPMD program, so XLA's cost analysis
+    counts ONE device's share (checked: quick config, 16 envs, rollout 7.1e7 FLOPs at 1 device,
+    3.6e7 at 2; learn 4.7e8 vs 2.5e8 — a bit over half, since the replicated work, Adam and the
+    gradient clipping, runs on every device). × devices = what the whole machine executes for the
+    whole batch (replicated work counted once per device, as it is executed)."""
+    import jax
+
+    from benchmarks.xla_cost import program_cost
+    from gtajax.learn import agent
+
+    nd, steps, B = tr.num_devices, tr.steps_per_update, tr.cfg.num_envs
     t0 = time.perf_counter()
-    costs = {"rollout": program_cost(roll), "learn": program_cost(learn), "env": program_cost(env_c),
-             "total": program_cost(upd)}
+    costs = {k: program_cost(f) for k, f in progs.items()}
     per_step = {k: {"flops": c["flops"] * nd / steps, "bytes": c["bytes accessed"] * nd / steps}
                 for k, c in costs.items()}
-    # the policy alone: the agent's step (learn/agent.act, greedy) on the whole batch, one device
-    pcfg = tr.policy_cfg
+    pcfg = tr.policy_cfg  # the policy alone: the agent's step (learn/agent.act, greedy), whole batch, one device
 
     def policy_step(params, cobs, hidden, reset, embeddings):
         return agent.act(params, pcfg, cobs, embeddings, hidden, reset)
@@ -197,34 +209,11 @@ def bench_one(args, resolution, num_envs):
     costs["policy_forward"] = program_cost(jax.jit(policy_step).lower(*abstract).compile())
     per_step["policy_forward"] = {"flops": costs["policy_forward"]["flops"] / B,
                                   "bytes": costs["policy_forward"]["bytes accessed"] / B}
-    order = ("rollout", "learn", "env", "policy_forward", "total")
-    cost_s = time.perf_counter() - t0
-
-    sps = steps / t_update
     return {
-        "curriculum": cfg.curriculum, "resolution": resolution, "num_envs": num_envs,
-        "num_steps": cfg.num_steps, "num_minibatches": M, "minibatch_samples": steps // M,
-        "update_epochs": cfg.update_epochs, "devices": tr.num_devices,
-        "kitchens": len(tr.env.scenes), "num_params": num_params(state.params),
-        "policy": {"perception_merge": cfg.perception_merge, "encoder_dense": cfg.encoder_dense, "gru": cfg.gru_size,
-                   "backbone": list(cfg.backbone)},
-        "build_s": build_s, "compile_s": compile_s, "update_s": t_update, "steps_per_update": steps,
-        "sps": sps, "rollout_s": t_roll, "learn_s": t_learn, "env_s": t_env,
-        "split": {"env": t_env / t_update, "forward": max(t_roll - t_env, 0.0) / t_update,
-                  "learn": t_learn / t_update},
-        "updates_in_total": args.total_steps // steps,
-        "projected_total_min": (args.total_steps // steps) * t_update / 60.0,
-        # the machine is shared: CPU seconds per update / cores = the wall time on an idle machine
-        # if the work spread perfectly over the cores (an optimistic bound)
-        "cpu_s_per_update": cpu_per_update,
-        "projected_total_min_idle": (args.total_steps // steps) * cpu_per_update / (os.cpu_count() or 1) / 60.0,
-        "load_avg": os.getloadavg()[0],
-        "peak_rss_mb": peak_rss_mb(),
-        "flops_per_step": {k: per_step[k]["flops"] for k in order},
-        "bytes_per_step": {k: per_step[k]["bytes"] for k in order},
-        "obs_bytes_per_step": obs_bytes,
+        "flops_per_step": {k: per_step[k]["flops"] for k in COST_PARTS},
+        "bytes_per_step": {k: per_step[k]["bytes"] for k in COST_PARTS},
         "cost_analysis": {
-            "seconds": cost_s,
+            "seconds": time.perf_counter() - t0,
             "scope": f"per-device SPMD program x {nd} devices" if nd > 1 else "one device",
             "loop_aware": all(c["loop_aware"] for c in costs.values()),
             "loops": {k: c["loops"] for k, c in costs.items()},
@@ -233,6 +222,50 @@ def bench_one(args, resolution, num_envs):
             "xla_raw_flops": {k: c["xla_flops"] for k, c in costs.items()},
             "errors": {k: c["loop_aware_error"] for k, c in costs.items() if "loop_aware_error" in c},
         },
+    }
+
+
+def bench_one(args, resolution, num_envs):
+    """One config: build, compile, time the update and its parts, and the cost analysis."""
+    import jax
+
+    from gtajax.learn import trainer as T
+    from gtajax.learn.policy import num_params
+    from gtajax.train import parse_config
+
+    cfg = parse_config(config_args(args, resolution, num_envs))
+    t0 = time.perf_counter()
+    tr = T.make_train(cfg)
+    state = tr.init(jax.random.PRNGKey(0))
+    jax.block_until_ready(state)
+    build_s = time.perf_counter() - t0
+    upd, state, m, compile_s, t_update, cpu_per_update = _time_updates(tr, state, args.updates)
+    progs, secs, obs_bytes = _split_times(tr, cfg, state, args.updates)
+    cost = _costs(tr, state, {**progs, "total": upd})
+    steps = tr.steps_per_update
+    n_updates = args.total_steps // steps
+    return {
+        "curriculum": cfg.curriculum, "resolution": resolution, "num_envs": num_envs,
+        "num_steps": cfg.num_steps, "num_minibatches": cfg.num_minibatches,
+        "minibatch_samples": steps // cfg.num_minibatches, "update_epochs": cfg.update_epochs,
+        "devices": tr.num_devices, "kitchens": len(tr.env.scenes), "num_params": num_params(state.params),
+        "policy": {"perception_merge": cfg.perception_merge, "encoder_dense": cfg.encoder_dense, "gru": cfg.gru_size,
+                   "backbone": list(cfg.backbone)},
+        "build_s": build_s, "compile_s": compile_s, "update_s": t_update, "steps_per_update": steps,
+        "sps": steps / t_update, "rollout_s": secs["rollout"], "learn_s": secs["learn"], "env_s": secs["env"],
+        "split": {"env": secs["env"] / t_update, "forward": max(secs["rollout"] - secs["env"], 0.0) / t_update,
+                  "learn": secs["learn"] / t_update},
+        "updates_in_total": n_updates,
+        "projected_total_min": n_updates * t_update / 60.0,
+        # the machine is shared: CPU seconds per update / cores = the wall time on an idle machine
+        # if the work spread perfectly over the cores (an optimistic bound)
+        "cpu_s_per_update": cpu_per_update,
+        "projected_total_min_idle": n_updates * cpu_per_update / (os.cpu_count() or 1) / 60.0,
+        "load_avg": os.getloadavg()[0],
+        "peak_rss_mb": peak_rss_mb(),
+        "flops_per_step": cost["flops_per_step"], "bytes_per_step": cost["bytes_per_step"],
+        "obs_bytes_per_step": obs_bytes,
+        "cost_analysis": cost["cost_analysis"],
         "sr_last": float(m["success"] / max(float(m["episodes"]), 1.0)),
     }
 
