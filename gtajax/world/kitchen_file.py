@@ -273,89 +273,96 @@ class _Parser:
 
     # -- the items ---------------------------------------------------------------------------
     def item(self, d: dict, sx: float, sz: float, ceil: float, wall: str) -> list[Box]:
-        c = self.c
         t = d["type"]
         req, opt = ITEM_KEYS[t]
-        c.keys(d, req, req | opt | {"type", "label"})
+        self.c.keys(d, req, req | opt | {"type", "label"})
         if t in ("counter", "island", "sink"):
             return self.counter(d, sink=t == "sink")
-        if t == "stove":
-            x0, z0, x1, z1 = c.rect(d, "at")
-            h = c.num(d, "height", COUNTER_HEIGHT, positive=True)
-            mat = self.material(d, "material", "stove")
-            bmat = self.material(d, "burner", "burner")
-            bs = c.num(d, "burner_size", BURNER_SIZE, positive=True)
-            if 2 * bs > x1 - x0 or 2 * bs > z1 - z0:
-                c.fail(f"'at' {_fmt(x1 - x0)} x {_fmt(z1 - z0)} too small for 2x2 burners of {_fmt(bs)}")
-            out = [Box(mat, (x0, 0.0, z0), (x1, h, z1), True)]
-            for fx in (0.25, 0.75):
-                for fz in (0.25, 0.75):
-                    cx, cz = x0 + fx * (x1 - x0), z0 + fz * (z1 - z0)
-                    out.append(Box(bmat, (cx - bs / 2, h, cz - bs / 2), (cx + bs / 2, h + BURNER_HEIGHT, cz + bs / 2)))
-            return out
-        if t == "fridge":
-            x0, z0, x1, z1 = c.rect(d, "at")
-            h = c.num(d, "height", FRIDGE_HEIGHT, positive=True)
-            return [Box(self.material(d, "material", "fridge"), (x0, 0.0, z0), (x1, h, z1))]
-        if t in ("microwave", "appliance"):
-            x0, z0, x1, z1 = c.rect(d, "at")
-            base = c.num(d, "base", COUNTER_HEIGHT, nonneg=True)
-            h = c.num(d, "height", APPLIANCE_HEIGHT, positive=True)
-            return [Box(self.material(d, "material", t), (x0, base, z0), (x1, base + h, z1))]
-        if t == "table":
-            x0, z0, x1, z1 = c.rect(d, "at")
-            h = c.num(d, "height", TABLE_HEIGHT, positive=True)
-            th = c.num(d, "thickness", TOP_THICKNESS, positive=True)
-            leg = c.num(d, "leg", LEG, positive=True)
-            mat = self.material(d, "material", "table")
-            if th >= h:
-                c.fail(f"'thickness' {_fmt(th)} >= 'height' {_fmt(h)} (no room for legs)")
-            if 2 * leg > min(x1 - x0, z1 - z0):
-                c.fail(f"'leg' {_fmt(leg)} too thick for a top of {_fmt(x1 - x0)} x {_fmt(z1 - z0)}")
-            out = [Box(mat, (x0, h - th, z0), (x1, h, z1), True)]
-            for lx in (x0, x1 - leg):
-                for lz in (z0, z1 - leg):
-                    out.append(Box(mat, (lx, 0.0, lz), (lx + leg, h - th, lz + leg)))
-            return out
-        if t == "shelf":
-            return self.shelf(d)
-        if t == "stool":
-            cx, cz = c.nums(d, "center", 2)
-            h = c.num(d, "height", STOOL_HEIGHT, positive=True)
-            s = c.num(d, "size", STOOL_SIZE, positive=True)
-            th = c.num(d, "thickness", TOP_THICKNESS, positive=True)
-            leg = c.num(d, "leg", LEG, positive=True)
-            mat = self.material(d, "material", "stool")
-            if th >= h:
-                c.fail(f"'thickness' {_fmt(th)} >= 'height' {_fmt(h)} (no room for the leg)")
-            if leg > s:
-                c.fail(f"'leg' {_fmt(leg)} wider than the seat {_fmt(s)}")
-            return [
-                Box(mat, (cx - s / 2, h - th, cz - s / 2), (cx + s / 2, h, cz + s / 2)),
-                Box(mat, (cx - leg / 2, 0.0, cz - leg / 2), (cx + leg / 2, h - th, cz + leg / 2)),
-            ]
-        if t == "garbage":
-            x0, z0, x1, z1 = c.rect(d, "at")
-            h = c.num(d, "height", GARBAGE_HEIGHT, positive=True)
-            return [Box(self.material(d, "material", "garbage"), (x0, 0.0, z0), (x1, h, z1))]
-        if t == "wall":
-            x0, z0, x1, z1 = c.rect(d, "at")
-            bottom = c.num(d, "bottom", 0.0, nonneg=True)
-            top = c.num(d, "top", ceil, positive=True)
-            if top <= bottom:
-                c.fail(f"'top' {_fmt(top)} <= 'bottom' {_fmt(bottom)} (negative size)")
-            return [Box(self.material(d, "material", wall), (x0, bottom, z0), (x1, top, z1))]
         if t in ("door", "window"):
             return self.panel(d, t, sx, sz, ceil)
-        if t == "box":
-            lo = c.nums(d, "min", 3)
-            hi = c.nums(d, "max", 3)
-            for axis, a, b in zip("xyz", lo, hi):
-                if b <= a:
-                    c.fail(f"'max' {axis} {_fmt(b)} <= 'min' {axis} {_fmt(a)} (negative size)")
-            rec = c.boolean(d, "receptacle", False)
-            return [Box(self.material(d, "material", ""), tuple(lo), tuple(hi), rec)]
-        raise AssertionError(t)  # pragma: no cover
+        if t == "wall":
+            return self.wall(d, ceil, wall)
+        if t in ("fridge", "garbage"):  # a block on the floor
+            return self.block(d, t, False, FRIDGE_HEIGHT if t == "fridge" else GARBAGE_HEIGHT)
+        if t in ("microwave", "appliance"):  # a block on a counter (its 'base')
+            return self.block(d, t, True, APPLIANCE_HEIGHT)
+        return {"stove": self.stove, "table": self.table, "shelf": self.shelf, "stool": self.stool,
+                "box": self.box}[t](d)
+
+    def block(self, d: dict, t: str, on_counter: bool, height: float) -> list[Box]:
+        x0, z0, x1, z1 = self.c.rect(d, "at")
+        base = self.c.num(d, "base", COUNTER_HEIGHT, nonneg=True) if on_counter else 0.0
+        h = self.c.num(d, "height", height, positive=True)
+        return [Box(self.material(d, "material", t), (x0, base, z0), (x1, base + h, z1))]
+
+    def stove(self, d: dict) -> list[Box]:
+        c = self.c
+        x0, z0, x1, z1 = c.rect(d, "at")
+        h = c.num(d, "height", COUNTER_HEIGHT, positive=True)
+        mat = self.material(d, "material", "stove")
+        bmat = self.material(d, "burner", "burner")
+        bs = c.num(d, "burner_size", BURNER_SIZE, positive=True)
+        if 2 * bs > x1 - x0 or 2 * bs > z1 - z0:
+            c.fail(f"'at' {_fmt(x1 - x0)} x {_fmt(z1 - z0)} too small for 2x2 burners of {_fmt(bs)}")
+        out = [Box(mat, (x0, 0.0, z0), (x1, h, z1), True)]
+        for fx in (0.25, 0.75):
+            for fz in (0.25, 0.75):
+                cx, cz = x0 + fx * (x1 - x0), z0 + fz * (z1 - z0)
+                out.append(Box(bmat, (cx - bs / 2, h, cz - bs / 2), (cx + bs / 2, h + BURNER_HEIGHT, cz + bs / 2)))
+        return out
+
+    def table(self, d: dict) -> list[Box]:
+        c = self.c
+        x0, z0, x1, z1 = c.rect(d, "at")
+        h = c.num(d, "height", TABLE_HEIGHT, positive=True)
+        th = c.num(d, "thickness", TOP_THICKNESS, positive=True)
+        leg = c.num(d, "leg", LEG, positive=True)
+        mat = self.material(d, "material", "table")
+        if th >= h:
+            c.fail(f"'thickness' {_fmt(th)} >= 'height' {_fmt(h)} (no room for legs)")
+        if 2 * leg > min(x1 - x0, z1 - z0):
+            c.fail(f"'leg' {_fmt(leg)} too thick for a top of {_fmt(x1 - x0)} x {_fmt(z1 - z0)}")
+        out = [Box(mat, (x0, h - th, z0), (x1, h, z1), True)]
+        for lx in (x0, x1 - leg):
+            for lz in (z0, z1 - leg):
+                out.append(Box(mat, (lx, 0.0, lz), (lx + leg, h - th, lz + leg)))
+        return out
+
+    def stool(self, d: dict) -> list[Box]:
+        c = self.c
+        cx, cz = c.nums(d, "center", 2)
+        h = c.num(d, "height", STOOL_HEIGHT, positive=True)
+        s = c.num(d, "size", STOOL_SIZE, positive=True)
+        th = c.num(d, "thickness", TOP_THICKNESS, positive=True)
+        leg = c.num(d, "leg", LEG, positive=True)
+        mat = self.material(d, "material", "stool")
+        if th >= h:
+            c.fail(f"'thickness' {_fmt(th)} >= 'height' {_fmt(h)} (no room for the leg)")
+        if leg > s:
+            c.fail(f"'leg' {_fmt(leg)} wider than the seat {_fmt(s)}")
+        return [
+            Box(mat, (cx - s / 2, h - th, cz - s / 2), (cx + s / 2, h, cz + s / 2)),
+            Box(mat, (cx - leg / 2, 0.0, cz - leg / 2), (cx + leg / 2, h - th, cz + leg / 2)),
+        ]
+
+    def wall(self, d: dict, ceil: float, wall: str) -> list[Box]:
+        c = self.c
+        x0, z0, x1, z1 = c.rect(d, "at")
+        bottom = c.num(d, "bottom", 0.0, nonneg=True)
+        top = c.num(d, "top", ceil, positive=True)
+        if top <= bottom:
+            c.fail(f"'top' {_fmt(top)} <= 'bottom' {_fmt(bottom)} (negative size)")
+        return [Box(self.material(d, "material", wall), (x0, bottom, z0), (x1, top, z1))]
+
+    def box(self, d: dict) -> list[Box]:
+        c = self.c
+        lo = c.nums(d, "min", 3)
+        hi = c.nums(d, "max", 3)
+        for axis, a, b in zip("xyz", lo, hi):
+            if b <= a:
+                c.fail(f"'max' {axis} {_fmt(b)} <= 'min' {axis} {_fmt(a)} (negative size)")
+        rec = c.boolean(d, "receptacle", False)
+        return [Box(self.material(d, "material", ""), tuple(lo), tuple(hi), rec)]
 
     def counter(self, d: dict, sink: bool) -> list[Box]:
         c = self.c
