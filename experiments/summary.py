@@ -1,8 +1,9 @@
 """``results/summary.md``: the tables' success rates in one short table (written by
 ``python -m experiments.tables table=all``; the README quotes it).
 
-One row per method and teacher setting — Tables I and IV's SR, mean ± std over seeds, the paper's
-number in brackets — with the split columns in the paper's reading order (seen first).
+One row per method and teacher setting that has a report — Tables I and IV's SR, mean ± std over
+seeds, the paper's number in brackets — with the split columns in the paper's reading order (seen
+first).
 """
 from __future__ import annotations
 
@@ -45,6 +46,8 @@ def lines(data: dict, cmd: str, commit: str) -> list[str]:
             continue
         p = papers[ptable][pkey]["sr"]
         first = d.get(f"sr/{COLUMNS[0]}")
+        if not any(d.get(f"sr/{s}") for s in COLUMNS):  # no seed of this method has a report
+            continue
         cells = [f"{_sr(d.get(f'sr/{s}'))} ({p[order[s]]})" for s in COLUMNS]
         out.append(f"| {label} | {first['n'] if first else 0} | " + " | ".join(cells) + " |")
     return out

@@ -119,7 +119,7 @@ def test_runs_table_one_row_per_report(tmp_path, archive_config):
     glance = (tmp_path / "results" / "summary.md").read_text()
     assert "| Semi-25, teacher present | 1 | 55.0 (51.6) |" in glance
     assert "| Semi-25, teacher absent | 1 | 30.3 (40.6) |" in glance and "| Baseline | 1 | 29.0 (35.2) |" in glance
-    assert "| Binary feedback, teacher present | 0 | – (32.8) |" in glance
+    assert "Binary" not in glance  # no report: no row
     # one table alone leaves runs.md and summary.md as they were (they would be partial)
     for name in ("runs.md", "summary.md"):
         (tmp_path / "results" / name).unlink()
