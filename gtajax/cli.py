@@ -265,10 +265,11 @@ def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> No
         os.execve(sys.executable, list(sys.orig_argv) if argv is None else list(argv), env)
 
 
-def git_commit() -> str:
-    """Short hash of the checkout gtajax runs from ('' outside a git checkout): results name it."""
+def git_commit(folder: str | None = None) -> str:
+    """Short hash of the checkout gtajax runs from — or of the one holding ``folder`` — ('' outside
+    a git checkout): results name it."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+                              cwd=folder or os.path.dirname(os.path.abspath(__file__))).stdout.strip()
     except OSError:
         return ""

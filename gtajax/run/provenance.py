@@ -21,9 +21,9 @@ import shlex
 import subprocess
 import time
 
+from gtajax.cli import git_commit
+
 KEY = "provenance"  # the checkpoint metadata's key
-
-
 PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the gtajax/ folder
 
 
@@ -31,16 +31,15 @@ def code_version(package: str = PACKAGE) -> str:
     """The short commit of the checkout holding ``package``, ``+dirty`` when the package's tracked
     files (``gtajax/``, the code that trains) differ from it; '' outside git.  Results and notes
     changed beside the package do not make a run's code dirty."""
+    commit = git_commit(package)
+    if not commit:
+        return ""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=package,
-                              timeout=10)
-        if head.returncode != 0 or not head.stdout.strip():
-            return ""
         r = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], capture_output=True,
                            text=True, cwd=package, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return ""
-    return head.stdout.strip() + ("+dirty" if r.returncode == 0 and r.stdout.strip() else "")
+    return commit + ("+dirty" if r.returncode == 0 and r.stdout.strip() else "")
 
 
 def package_version() -> str:
