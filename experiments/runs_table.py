@@ -8,6 +8,7 @@ trained before runs kept their provenance say so instead of a guessed command.
 """
 from __future__ import annotations
 
+from gtajax.evaluate.report import split_metrics
 from gtajax.run import provenance
 
 # the order of the rows: the methods as the paper introduces them, the noisy evaluation last
@@ -17,17 +18,10 @@ SHORT = {"both_seen": "both seen", "unseen_scenes": "unseen scenes", "unseen_obj
 NOT_RECORDED = "not recorded (trained before runs kept their command)"
 
 
-def _row(rep, split, teacher):
-    for r in rep.get("results", []):
-        if r["split"] == split and r["teacher_present"] == teacher:
-            return r["metrics"]
-    return None
-
-
 def _pair(rep, split, key, fmt):
     """``present / absent`` of one metric ('–' for a half the report lacks); the Baseline, which
     has no teacher, shows its teacher-absent value alone."""
-    vals = [_row(rep, split, t) for t in (True, False)]
+    vals = [split_metrics(rep, split, t) for t in (True, False)]
     if rep.get("curriculum") == "baseline":
         vals = vals[1:]
     return " / ".join("–" if v is None or v.get(key) is None else fmt(v[key]) for v in vals)

@@ -39,7 +39,7 @@ import time
 from experiments import paper, runs_table, summary
 from gtajax.atomic import atomic_write, write_json
 from gtajax.cli import UserError, git_commit, option, run_cli
-from gtajax.evaluate.report import made_by_pool
+from gtajax.evaluate.report import made_by_pool, split_metrics
 from gtajax.learn.config import config_dict, config_from_dict, run_identity
 from gtajax.run.folder import identity_diff, read_yaml
 from gtajax.train import parse_config
@@ -183,10 +183,9 @@ def _gamma_arg(a, seed) -> str:
     absent — the same episodes ``baseline=`` would evaluate), else the Baseline is trained."""
     d = _run_dir(a, "baseline", seed)
     if not _finished(d):
-        rep = _archived_report(a, "baseline", seed)
-        rows = [r for r in (rep or {}).get("results", []) if r["split"] == "both_seen" and not r["teacher_present"]]
-        if rows and rows[0]["metrics"].get("all_dlambda") is not None:
-            return f"gamma={0.1 * rows[0]['metrics']['all_dlambda']!r}"
+        m = split_metrics(_archived_report(a, "baseline", seed), "both_seen", False)
+        if m and m.get("all_dlambda") is not None:
+            return f"gamma={0.1 * m['all_dlambda']!r}"
     return f"baseline={ensure_run(a, 'baseline', seed)}"
 
 
@@ -231,12 +230,8 @@ def _cell(s, scale=100.0, digits=1):
 
 
 def _metric(reports, split, teacher, key):
-    out = []
-    for rep in reports:
-        for r in rep["results"]:
-            if r["split"] == split and r["teacher_present"] == teacher:
-                out.append(r["metrics"][key])
-    return _stat(out)
+    found = (split_metrics(rep, split, teacher) for rep in reports)
+    return _stat([m[key] for m in found if m is not None])
 
 
 def _report(a, method, seed, noise=False) -> dict:

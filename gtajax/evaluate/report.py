@@ -1,6 +1,6 @@
 """What the evaluation shows, and how its reports read back, without JAX: the progress over a
-split's episodes, the paper's tables, and :func:`made_by_pool` (which ``experiments.tables``
-imports, so this module stays light)."""
+split's episodes, the paper's tables, and :func:`made_by_pool` and :func:`split_metrics` (which
+``experiments.tables`` imports, so this module stays light)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,15 @@ def made_by_pool(report: dict) -> bool:
     """Whether an evaluation report comes from this pooled evaluator (each result names its pool):
     earlier reports drew other episodes, so they neither stand in for a new one nor give γ."""
     return all("pool" in r for r in report.get("results", []))
+
+
+def split_metrics(report: dict, split: str, teacher: bool) -> dict | None:
+    """The metrics of ``report``'s result for ``split`` with the teacher present or not (None when
+    the report has no such result)."""
+    for r in (report or {}).get("results", []):
+        if r["split"] == split and r["teacher_present"] == teacher:
+            return r["metrics"]
+    return None
 
 
 def format_tables(results: list[dict]) -> str:
