@@ -11,18 +11,18 @@ from experiments import paper
 
 COLUMNS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
 HEAD = ("both seen", "unseen scenes", "unseen objects", "both unseen")
-# (label, table, key in that table's data, the paper's entry)
+# (label, table, key in that table's data, the key of the paper's number in that table)
 ROWS = (
-    ("Feedback, teacher present", 1, "present/feedback", (1, (True, "feedback"))),
-    ("Feedback, teacher absent", 1, "absent/feedback", (1, (False, "feedback"))),
-    ("Semi-75, teacher present", 1, "present/semi75", (1, (True, "semi75"))),
-    ("Semi-75, teacher absent", 1, "absent/semi75", (1, (False, "semi75"))),
-    ("Semi-25, teacher present", 1, "present/semi25", (1, (True, "semi25"))),
-    ("Semi-25, teacher absent", 1, "absent/semi25", (1, (False, "semi25"))),
-    ("Baseline", 1, "absent/baseline", (1, (False, "baseline"))),
-    ("Feedback, noisy masks (teacher present)", 4, "noisy", (4, "noisy")),
-    ("Binary feedback, teacher present", 4, "binary", (4, "binary")),
-    ("Language feedback, teacher present", 4, "language", (4, "language")),
+    ("Feedback, teacher present", 1, "present/feedback", (True, "feedback")),
+    ("Feedback, teacher absent", 1, "absent/feedback", (False, "feedback")),
+    ("Semi-75, teacher present", 1, "present/semi75", (True, "semi75")),
+    ("Semi-75, teacher absent", 1, "absent/semi75", (False, "semi75")),
+    ("Semi-25, teacher present", 1, "present/semi25", (True, "semi25")),
+    ("Semi-25, teacher absent", 1, "absent/semi25", (False, "semi25")),
+    ("Baseline", 1, "absent/baseline", (False, "baseline")),
+    ("Feedback, noisy masks (teacher present)", 4, "noisy", "noisy"),
+    ("Binary feedback, teacher present", 4, "binary", "binary"),
+    ("Language feedback, teacher present", 4, "language", "language"),
 )
 
 
@@ -40,14 +40,12 @@ def lines(data: dict, cmd: str, commit: str) -> list[str]:
            "Mean ± std over the seeds that have a report (`seeds`), the paper's number in brackets; "
            "every cell and its seeds: `table1.md`, `table4.md`, `runs.md`.", "",
            "| | seeds | " + " | ".join(HEAD) + " |", "| --- | --- |" + " --- |" * len(HEAD)]
-    for label, table, key, (ptable, pkey) in ROWS:
+    for label, table, key, pkey in ROWS:
         d = data.get(table, {}).get(key)
-        if d is None:
+        if d is None or not any(d.get(f"sr/{s}") for s in COLUMNS):  # no seed of this method has a report
             continue
-        p = papers[ptable][pkey]["sr"]
+        p = papers[table][pkey]["sr"]
         first = d.get(f"sr/{COLUMNS[0]}")
-        if not any(d.get(f"sr/{s}") for s in COLUMNS):  # no seed of this method has a report
-            continue
         cells = [f"{_sr(d.get(f'sr/{s}'))} ({p[order[s]]})" for s in COLUMNS]
         out.append(f"| {label} | {first['n'] if first else 0} | " + " | ".join(cells) + " |")
     return out
