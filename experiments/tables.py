@@ -273,11 +273,20 @@ def collect(a, methods, noise_for=(), missing=None):
     return reps
 
 
-def _header(n, title, a, cmd):
+def _header(n, title, a, cmd, reps):
     return [f"# Table {n}: {title}", "", f"Command: `{cmd}`  ", f"Commit: `{git_commit()}`  ",
-            f"Seeds: {a['seeds']}, {a['total_steps']:,} training steps each, {a['episodes']} evaluation episodes per "
-            "kitchen and object. gtajax: mean ± std over seeds (a bare number: one seed); paper: the published "
-            "number in brackets; – : no finished run yet.", ""]
+            f"Seeds: {_seed_counts(a, reps)}; {a['total_steps']:,} training steps each, {a['episodes']} evaluation "
+            "episodes per kitchen and object. gtajax: mean ± std over seeds (a bare number: one seed); paper: the "
+            "published number in brackets; – : no finished run yet.", ""]
+
+
+def _seed_counts(a, reps):
+    """How many seeds each method's cells average: ``3`` when all have the ``seeds`` asked for,
+    else each method's count (a table made with ``seeds=5`` where only some methods have 5)."""
+    counts = {m: len(r) for m, r in reps.items()}
+    if set(counts.values()) == {a["seeds"]}:
+        return str(a["seeds"])
+    return ", ".join(f"{m} {c}" for m, c in counts.items()) + f" (of seeds 0-{a['seeds'] - 1})"
 
 
 def table1(a, reps, cmd):
@@ -293,7 +302,7 @@ def table1(a, reps, cmd):
                 cells.append(f"{_cell(st)} ({p[key][i]})")
         data[f"{'present' if teacher else 'absent'}/{m}"] = d
         rows.append(f"| {'present' if teacher else 'absent'} | {m} | " + " | ".join(cells) + " |")
-    return _header(1, "SR / SPL (%) — gtajax (paper)", a, cmd) + rows + _by_seed(data, "sr"), data
+    return _header(1, "SR / SPL (%) — gtajax (paper)", a, cmd, reps) + rows + _by_seed(data, "sr"), data
 
 
 def _by_seed(data, key):
@@ -325,7 +334,7 @@ def table2(a, reps, cmd):
                 cells.append(f"{_cell(st, 1.0, 2)} ({pv})")
         data[f"{'present' if teacher else 'absent'}/{m}"] = d
         rows.append(f"| {'present' if teacher else 'absent'} | {m} | " + " | ".join(cells) + " |")
-    return _header(2, "average decrease in uncertainty per navigation / Ask action — gtajax (paper)", a, cmd) + rows, data
+    return _header(2, "average decrease in uncertainty per navigation / Ask action — gtajax (paper)", a, cmd, reps) + rows, data
 
 
 def table3(a, reps, cmd):
@@ -342,7 +351,7 @@ def table3(a, reps, cmd):
                 cells.append(f"{_cell(st, 1.0)} ({p[pk][i]})")
             rows.append(f"| {m} | % {pk} | " + " | ".join(cells) + " |")
     gam = sorted({rep.get("gamma") for r in reps.values() for rep in r})
-    return _header(3, "ask statistics (%), teacher present — gtajax (paper)", a, cmd) + rows + [
+    return _header(3, "ask statistics (%), teacher present — gtajax (paper)", a, cmd, reps) + rows + [
         "", f"γ used (10 % of the Baseline's average Δλ over all actions, per seed): {gam}"], data
 
 
@@ -360,7 +369,7 @@ def table4(a, reps, cmd):
                 cells.append(f"{_cell(st)} ({p[key][i]})")
         data[m] = d
         rows.append(f"| {m} | " + " | ".join(cells) + " |")
-    return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd) + rows, data
+    return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd, reps) + rows, data
 
 
 def main(argv=None) -> int:

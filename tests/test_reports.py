@@ -78,7 +78,9 @@ def test_tables_note_the_missing_cells(tmp_path, capsys, archive_config):
     assert tables._run(a, ["table=1"]) == 0
     err = capsys.readouterr().err
     assert "baseline s1" in err and "feedback s0" in err
-    assert (tmp_path / "results" / "table1.md").exists()
+    # the header counts each method's seeds rather than repeating seeds=2
+    header = (tmp_path / "results" / "table1.md").read_text()
+    assert "Seeds: baseline 1, feedback 0, semi25 0, semi75 0 (of seeds 0-1); " in header, header
 
 
 def test_runs_table_one_row_per_report(tmp_path, archive_config):
