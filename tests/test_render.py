@@ -404,6 +404,19 @@ def test_fenced_is_the_function_and_a_boundary():
     np.testing.assert_array_equal(np.asarray(fenced(f)(x[1], table)[0]), np.asarray(f(x[1], table)[0]))
     hlo = jax.jit(jax.vmap(fenced(f), in_axes=(0, None))).lower(x, table).as_text()
     assert "case" in hlo or "conditional" in hlo
+    # f's Python runs once per compile, plain or under vmap (the frame is most of the env step's
+    # trace time): not again for the zeros branch's shapes or the cond's other branch
+    calls = []
+
+    def counted(x, table):
+        calls.append(x.shape)
+        return f(x, table)
+
+    jax.jit(fenced(counted)).lower(x[1], table)
+    assert calls == [(3,)]
+    calls.clear()
+    jax.jit(jax.vmap(fenced(counted), in_axes=(0, None))).lower(x, table)
+    assert calls == [(3,)]  # the per-example shape: vmap traces f once
 
 
 def test_box_holding_the_camera_or_behind_it_draws_nothing(synthetic_scene_32):

@@ -20,6 +20,7 @@ of a copy (used for the small per-object scalars).
 from __future__ import annotations
 
 import jax
+import jax.extend.core as jax_core
 import jax.numpy as jnp
 
 DEPTH_SCALE = 1000.0  # packed depth units per metre
@@ -36,8 +37,14 @@ def fenced(fn):
     def call(*args):
         x = jax.tree.leaves(args)[0].reshape(-1)[0].astype(jnp.int32)
         keep = (x | 1) != 0  # always true, but only known at run time
-        zeros = lambda *a: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *a))  # noqa: E731
-        return jax.lax.cond(keep, fn, zeros, *args)
+        # ``fn`` traced once, to a jaxpr both branches reuse: the body (the frame: most of the
+        # env step's trace) was traced three times (``eval_shape`` for the zeros, then the cond's
+        # two branches), and twice more under ``vmap`` — seconds of every compile's start
+        closed, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+        body, tree = jax_core.jaxpr_as_fun(closed), jax.tree.structure(shapes)
+        traced = lambda *a: jax.tree.unflatten(tree, body(*jax.tree.leaves(a)))  # noqa: E731
+        zeros = lambda *a: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+        return jax.lax.cond(keep, traced, zeros, *args)
 
     @call.def_vmap
     def _batched(axis_size, in_batched, *args):
