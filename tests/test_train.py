@@ -21,7 +21,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=2", "resolution=16",
+TINY = ["curriculum=feedback", "num_envs=8", "num_steps=8", "num_minibatches=1", "resolution=16",
         "kitchens=[kitchen_06]", "total_steps=1024", "cpu_devices=1", "quiet=true",
         "checkpoint_every=4", "max_episode_steps=16"]  # 16 updates of 64 steps; the gated Stop of an
 # untrained policy never fires, so episodes end by the step limit
@@ -428,20 +428,20 @@ def test_out_folder_conflicts_and_bad_checkpoints(run_a, tmp_path, jax_cache, ca
     assert_user_error(rc, capsys.readouterr().err, "checkpoint")
 
 
-def test_one_vs_two_devices(tmp_path, jax_cache):
-    """Same seed, num_minibatches=1: 1 device and 2 fake devices agree within float rounding."""
-    args = [a for a in TINY if not a.startswith(("num_minibatches", "total_steps"))] + \
-        ["num_minibatches=1", "total_steps=256"]
-    r1 = run_cli(args + [f"out={tmp_path / 'one'}"], jax_cache)
-    assert r1.returncode == 0, r1.stderr
+def test_one_vs_two_devices(tmp_path, jax_cache, run_a):
+    """Same seed, num_minibatches=1 (TINY's): 1 device (run_a) and 2 fake devices agree within
+    float rounding."""
+    args = list(TINY)
     r2 = run_cli(args + [f"out={tmp_path / 'two'}"], jax_cache,
                  XLA_FLAGS="--xla_force_host_platform_device_count=2")
     assert r2.returncode == 0, r2.stderr
+    assert json.loads((run_a / "checkpoint.json").read_text())["devices"] == 1
     assert json.loads((tmp_path / "two" / "checkpoint.json").read_text())["devices"] == 2
-    p1, p2 = load_params(tmp_path / "one"), load_params(tmp_path / "two")
+    p1, p2 = load_params(run_a), load_params(tmp_path / "two")
     for k in p1:
         np.testing.assert_allclose(p1[k], p2[k], rtol=1e-3, atol=1e-5, err_msg=k)
-    m1, m2 = metric_rows(tmp_path / "one"), metric_rows(tmp_path / "two")
+    m1, m2 = metric_rows(run_a), metric_rows(tmp_path / "two")
+    assert len(m1) == len(m2) == 16
     for a, b in zip(m1, m2):
         assert a["episodes"] == b["episodes"] and a["sr"] == b["sr"]
         np.testing.assert_allclose(a["loss"], b["loss"], rtol=1e-3, atol=1e-5)
