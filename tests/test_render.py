@@ -362,11 +362,11 @@ def test_bad_resolution(synthetic_kitchen, bad):
 def test_object_two_metres_away_changes_the_image(scenes):
     """Issue 2: a target 2 m away must change the policy's input even where no pixel centre hits it.
 
-    Each category in turn floats 2 m ahead on the optical axis of the level camera (a pose of the
-    open-plan kitchen_03 with more than 2.5 m of free view), centred on it: at 32 px the DishSponge
-    (4 cm tall, 11 cm wide) then lies between the pixel centres, so only its area coverage
-    (anti-aliasing) can show it."""
-    s = scenes("kitchen_03", 32)
+    Each category in turn floats 2 m ahead on the optical axis of the level camera (a pose of
+    kitchen_01 with more than 2.5 m of free view; its 32 px scene is the one the reference test
+    above built), centred on it: at 32 px the DishSponge (4 cm tall, 11 cm wide) then lies between
+    the pixel centres, so only its area coverage (anti-aliasing) can show it."""
+    s = scenes("kitchen_01", 32)
     depth_c = np.asarray(s.cache_depth).reshape(len(s.cams), 4, 4, 32, 32)[:, :, 1, 15:17, 15:17].min(axis=(-2, -1))
     cell, yaw = map(int, np.argwhere(depth_c > 2.5)[0])
     cam = s.cams[cell].astype(np.float64)
