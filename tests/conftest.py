@@ -47,21 +47,6 @@ def pytest_unconfigure(config):
 
         shutil.rmtree(_made_banks, ignore_errors=True)
 
-# The files, longest first (``pytest --durations=0``, 2026-12-21: test_train.py ≈ a quarter of the
-# suite; the benchmark smoke tests and test_brax.py are few tests of a minute each): the xdist
-# workers take whole files in this order (``--dist loadfile --no-loadscope-reorder``), so no long
-# file starts last while the other worker has run dry. Files not named follow in their own order.
-LONGEST_FIRST = ("test_train.py", "test_evaluate.py", "test_env.py", "test_thor.py", "test_render.py",
-                 "test_gym.py", "test_brax.py", "test_bench_env_smoke.py", "test_learn.py", "test_perception.py",
-                 "test_bench_run.py", "test_replay.py", "test_bench_train.py", "test_bench_ab_commits.py",
-                 "test_bench_smoke.py", "test_startup.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's tests keep their order
-
-
 from gtajax.world.materials import BUILTIN_MATERIALS
 from gtajax.world.spec import Box, KitchenSpec
 
