@@ -1,10 +1,10 @@
 curriculum: language
 seed: 2
 total_steps: 10000000
-num_envs: 512
-num_steps: 32
+num_envs: 256
+num_steps: 64
 num_minibatches: 16
-update_epochs: 4
+update_epochs: 2
 lr: 0.001
 anneal_lr: true
 adam_eps: 1.0e-05
@@ -25,12 +25,6 @@ max_episode_steps: 500
 success_reward: 10.0
 step_penalty: 0.01
 reward_shaping: 0.0
-encoder:
-- 8
-- 16
-encoder_patches:
-- 4
-- 2
 encoder_dense: 0
 target_proj: 32
 feedback_proj: 32
@@ -39,6 +33,12 @@ backbone:
 - 128
 - 128
 stop_bias: 0.0
+perception_path: ''
+perception_merge: 32
+target_presence: true
+stop_aux_coef: 0.5
+stop_gate: true
+stop_sharpness: 2.0
 out: experiments/runs/language-s2
 resume: false
 quiet: true
