@@ -37,9 +37,9 @@ def fenced(fn):
     def call(*args):
         x = jax.tree.leaves(args)[0].reshape(-1)[0].astype(jnp.int32)
         keep = (x | 1) != 0  # always true, but only known at run time
-        # ``fn`` traced once, to a jaxpr both branches reuse: the body (the frame: most of the
-        # env step's trace) was traced three times (``eval_shape`` for the zeros, then the cond's
-        # two branches), and twice more under ``vmap`` — seconds of every compile's start
+        # ``fn`` traced once, to a jaxpr both branches reuse, instead of three times (``eval_shape``
+        # for the zeros, then the cond's two branches): the body is the frame, the largest part of
+        # the env step's trace (≈ 10 % of the PPO update's lowering)
         closed, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
         body, tree = jax_core.jaxpr_as_fun(closed), jax.tree.structure(shapes)
         traced = lambda *a: jax.tree.unflatten(tree, body(*jax.tree.leaves(a)))  # noqa: E731
