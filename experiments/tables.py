@@ -358,9 +358,10 @@ def table3(a, reps, cmd):
 def table4(a, reps, cmd):
     rows = ["| method | " + " | ".join(f"SR {s}" for s in SPLITS) + " | " +
             " | ".join(f"SPL {s}" for s in SPLITS) + " |", "|---|" + "---|" * 8]
-    data = {}
+    data, shown = {}, {}  # shown: the reports of the rows (the header counts their seeds; not the Baseline's)
     for m, p in paper.TABLE4.items():
         src = "feedback+noise" if m == "noisy" else m
+        shown[src] = reps.get(src, [])
         cells, d = [], {}
         for key in ("sr", "spl"):
             for i, s in enumerate(SPLITS):
@@ -369,7 +370,7 @@ def table4(a, reps, cmd):
                 cells.append(f"{_cell(st)} ({p[key][i]})")
         data[m] = d
         rows.append(f"| {m} | " + " | ".join(cells) + " |")
-    return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd, reps) + rows, data
+    return _header(4, "feedback variations, teacher present: SR / SPL (%) — gtajax (paper)", a, cmd, shown) + rows, data
 
 
 def main(argv=None) -> int:

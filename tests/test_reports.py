@@ -122,6 +122,9 @@ def test_runs_table_one_row_per_report(tmp_path, archive_config):
     assert "| Semi-25, teacher present | 1 | 55.0 (51.6) |" in glance
     assert "| Semi-25, teacher absent | 1 | 30.3 (40.6) |" in glance and "| Baseline | 1 | 29.0 (35.2) |" in glance
     assert "Binary" not in glance  # no report: no row
+    # Table IV's header counts the seeds of its own rows, not the Baseline's it collects
+    assert "Seeds: binary 0, feedback+noise 0, language 0, feedback 0 (of seeds 0-0); " in \
+        (tmp_path / "results" / "table4.md").read_text()
     # one table alone leaves runs.md and summary.md as they were (they would be partial)
     for name in ("runs.md", "summary.md"):
         (tmp_path / "results" / name).unlink()
