@@ -171,6 +171,7 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
+    absent_weight: float = 1.0  # loss weight of a teacher-absent sample (config.absent_weight)
 
     @property
     def feedback(self) -> str:
@@ -260,6 +261,8 @@ def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
             "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv, "returns": ret}
     if s.policy.stop_head:
         data["stop_ok"] = traj["stop_ok"]
+    if s.absent_weight != 1.0:  # a static choice: at 1 the program is the plain average's
+        data["valid"] = jnp.where(traj["obs"]["teacher_present"], 1.0, s.absent_weight).astype(F32)
     h0 = traj["hidden0"]
     grad_fn = jax.value_and_grad(lambda p, mb: loss(s, p, mb, eparams), has_aux=True)
     M = s.num_minibatches
