@@ -6,6 +6,7 @@ References are independent: NumPy hand computations, slow Python loops, and
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -220,13 +221,14 @@ def test_gae_vs_python_loop():
     np.testing.assert_allclose(adv[2, 0], r[2, 0] - v[2, 0], atol=1e-6)
 
 
-def _np_ppo(logits, values, batch, clip=0.1, vclip=0.1, vf=0.5, ent=0.01):
+def _np_ppo(logits, values, batch, clip=0.1, vclip=0.1, vf=0.5, ent=0.01, norm_adv=True):
     lp_all = _np_log_softmax(logits.astype(np.float64))
     n = np.arange(len(values))
     logp = lp_all[n, batch["actions"]]
     entropy = -(np.exp(lp_all) * lp_all).sum(-1).mean()
     adv = batch["advantages"]
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    if norm_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ratio = np.exp(logp - batch["old_log_probs"])
     pg = -np.minimum(ratio * adv, np.clip(ratio, 1 - clip, 1 + clip) * adv).mean()
     vc = batch["old_values"] + np.clip(values - batch["old_values"], -vclip, vclip)
@@ -259,6 +261,56 @@ def test_ppo_loss_vs_numpy():
     for k, v in ref_aux.items():
         np.testing.assert_allclose(aux[k], v, rtol=1e-4, atol=1e-6, err_msg=k)
     assert 0 < float(aux["clip_frac"]) < 1
+
+
+def test_weighted_ppo_loss_equals_repeated_samples():
+    """``valid`` weights (absent_share's teacher-absent weight): a sample of weight 3 counts as
+    the same sample three times in a plain average."""
+    n, a = 6, 4
+    w = np.array([1, 3, 1, 3, 3, 1])
+    logits = RNG.normal(size=(n, a)).astype(np.float32)
+    values = RNG.normal(size=n).astype(np.float32)
+    batch = {"actions": np.array([0, 1, 2, 3, 1, 0]),
+             "old_log_probs": (_np_log_softmax(logits.astype(np.float64))[np.arange(n), [0, 1, 2, 3, 1, 0]]
+                               + RNG.uniform(-0.3, 0.3, n)).astype(np.float32),
+             "old_values": (values + RNG.uniform(-0.4, 0.4, n)).astype(np.float32),
+             "advantages": RNG.normal(size=n).astype(np.float32),
+             "returns": RNG.normal(size=n).astype(np.float32)}
+    loss, aux = ppo_loss_from_outputs(jnp.asarray(logits), jnp.asarray(values),
+                                      dict({k: jnp.asarray(v) for k, v in batch.items()}, valid=jnp.asarray(w, jnp.float32)),
+                                      PPOLossConfig(normalize_advantages=False))
+    rep = np.repeat(np.arange(n), w)
+    ref_loss, ref_aux = _np_ppo(logits[rep], values[rep], {k: v[rep] for k, v in batch.items()}, norm_adv=False)
+    np.testing.assert_allclose(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    for k, v in ref_aux.items():
+        np.testing.assert_allclose(aux[k], v, rtol=1e-4, atol=1e-6, err_msg=k)
+    plain, _ = ppo_loss_from_outputs(jnp.asarray(logits), jnp.asarray(values),
+                                     {k: jnp.asarray(v) for k, v in batch.items()}, PPOLossConfig(normalize_advantages=False))
+    assert abs(float(plain) - float(loss)) > 1e-3  # the weights matter
+
+
+def test_absent_weight_gives_absent_samples_their_share():
+    """absent_share's weight k: (1 - η) k / ((1 - η) k + η) = share where that needs k >= 1, else 1;
+    only teacher-absent steps get it, and at 1 there are no weights at all (the plain program)."""
+    from gtajax.learn.config import CURRICULA, ConfigError, TrainConfig, absent_weight, check_config
+    from gtajax.learn.ppo import PPOSetup, loss_weights
+    assert absent_weight("semi75", 0.5) == pytest.approx(3.0)
+    for c in CURRICULA:
+        eta = CURRICULA[c][1]
+        for share in (0.0, 0.3, 0.5, 0.9):
+            k = absent_weight(c, share)
+            assert k >= 1.0
+            if 0 < eta < 1 and k > 1:
+                assert (1 - eta) * k / ((1 - eta) * k + eta) == pytest.approx(share)
+            else:  # no absent samples, no present ones, or absent already carry the share
+                assert k == 1.0 and (eta in (0.0, 1.0) or share == 0 or 1 - eta >= share)
+    setup = functools.partial(PPOSetup, None, None, None, None, 4, 4, 2, 1, 1, 0.99, 0.95, True, 0.5, 1e-5, 0.5)
+    present = jnp.asarray([[True, False], [False, True]])
+    assert loss_weights(setup(), present) is None
+    np.testing.assert_array_equal(loss_weights(setup(absent_weight=3.0), present), [[1, 3], [3, 1]])
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ConfigError, match="absent_share"):
+            check_config(TrainConfig(absent_share=bad), 1)
 
 
 # ----------------------------------------------------------------------------- GRU
