@@ -36,6 +36,7 @@ import numpy as np  # noqa: E402
 
 from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.env.splits import split_kitchens
+from gtajax.run.provenance import command_line
 from gtajax.learn import perception as P
 from gtajax.learn.adam import adam_init, adam_update, linear_schedule
 from gtajax.world.objects import NUM_CATEGORIES, OBJECT_CLASS_BASE
@@ -172,7 +173,7 @@ def train_encoder(px, cls, cfg: P.PerceptionConfig, steps: int, batch: int, lr: 
     return pp
 
 
-def _run(a: dict) -> int:
+def _run(a: dict, command: str) -> int:
     res = int(a["resolution"])
     if res % 4 or res <= 0:
         raise UserError(f"resolution={res} must be a positive multiple of 4")
@@ -200,7 +201,7 @@ def _run(a: dict) -> int:
         print(f"  {name}: patch accuracy {r['patch_accuracy']:.3f}, object recall {r['object_recall']:.3f}, "
               f"object precision {r['object_precision']:.3f}, depth MAE {r['depth_mae_m']:.3f} m "
               f"({r['object_patches']} object patches)")
-    meta = {"command": "python -m gtajax.pretrain " + " ".join(sys.argv[1:]), "commit": git_commit(),
+    meta = {"command": command, "commit": git_commit(),
             "kitchens": list(kitchens), "args": _recorded(a), **report,
             "seconds": round(time.time() - t0, 1)}
     P.save(out, pp, cfg, meta)
@@ -214,7 +215,9 @@ def _recorded(a: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    return run_cli(__doc__, PretrainArgs, argv, _run, errors=(ValueError,))
+    # the command as it was given (shell-quoted), by the shell or by a caller's ``argv``
+    command = command_line("gtajax.pretrain", sys.argv[1:] if argv is None else argv)
+    return run_cli(__doc__, PretrainArgs, argv, lambda a: _run(a, command), errors=(ValueError,))
 
 
 if __name__ == "__main__":

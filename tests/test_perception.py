@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 
 import jax
 import numpy as np
 import pytest
 
 from gtajax.learn import perception as P
+from gtajax.run.provenance import command_line
 from gtajax.world.objects import NUM_CLASSES
 
 TINY_PRETRAIN = ["kitchens=kitchen_06", "resolution=16", "envs=8", "frames=64", "val_frames=32",
@@ -99,7 +101,10 @@ def test_pretrain_command_writes_a_loadable_encoder(tiny_encoder):
     pp, cfg, meta = P.load(tiny_encoder, 16)
     assert cfg.image_size == 16 and cfg.grid == 4
     assert meta["digest"] == P.params_digest(pp)
-    assert meta["kitchens"] == ["kitchen_06"] and meta["command"].startswith("python -m gtajax.pretrain")
+    assert meta["kitchens"] == ["kitchen_06"]
+    # the command as main() was given it (not the test runner's argv), shell-quoted
+    assert meta["command"] == command_line("gtajax.pretrain", [*TINY_PRETRAIN, f"out={tiny_encoder}"])
+    assert shlex.split(meta["command"])[3:] == [*TINY_PRETRAIN, f"out={tiny_encoder}"]
     v = meta["validation"]
     assert 0.0 <= v["patch_accuracy"] <= 1.0 and v["patches"] == 32 * 16
     assert "test_kitchens" not in meta  # only the default (training-kitchen) run scores the test kitchens
