@@ -846,6 +846,11 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"curriculum": "semi25", "stop_pos_weight": 1.0}) == config_from_dict({"curriculum": "semi25"})
     assert run_identity({"stop_pos_weight": 1.0}) == run_identity({})
     assert run_identity({"stop_pos_weight": 5.0}) != run_identity(config_dict(TrainConfig()))
+    # the identity of a config.yaml as written (the run folder's check on resume) is the one it
+    # reads back as: the keys it lacks take their LEGACY_DEFAULTS, not today's defaults
+    raw = {"curriculum": "semi75", "seed": 2}
+    assert run_identity(raw) == run_identity(config_dict(config_from_dict(raw)))
+    assert run_identity(raw) != run_identity(config_dict(TrainConfig(curriculum="semi75", seed=2)))
     with pytest.raises(UserError, match="stop_pos_weight=5.0.*S0 and S1.*390041f"):
         config_from_dict({"stop_pos_weight": 5.0})
     from gtajax.train import parse_config

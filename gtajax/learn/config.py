@@ -223,10 +223,11 @@ def norm(v):
 
 def run_identity(d: dict) -> dict:
     """The keys that make a run (not VOLATILE, not the process's), a key missing from ``d`` (a
-    config written before that key existed) taking its default: two configurations with equal
-    identities train the same numbers."""
+    config written before that key existed) taking the value that run trained with
+    (:data:`LEGACY_DEFAULTS`, as :func:`config_from_dict` reads it) or else its default: two
+    configurations with equal identities train the same numbers."""
     if d.get("perception") is True:  # a frozen-encoder run written before the removed keys went
         d = {k: v for k, v in d.items() if k not in REMOVED_KEYS}
     d = {k: v for k, v in d.items() if not _neutral_removed(k, v)}
-    full = {**config_dict(TrainConfig()), **d}
+    full = {**config_dict(TrainConfig()), **LEGACY_DEFAULTS, **d}
     return {k: norm(v) for k, v in full.items() if k not in VOLATILE_KEYS and k not in PROCESS_KEYS}
