@@ -311,6 +311,9 @@ def test_end_to_end_writes_every_file(run_a):
         assert k in rows[-1], k
     assert sum(r["episodes"] for r in rows) > 0
     assert all(np.isfinite(r["loss"]) for r in rows)
+    # a Feedback run's episodes all have the teacher: its SR with the teacher is its SR, alone none
+    ended = [r for r in rows if r["episodes"]]
+    assert ended and all(r["sr_teacher"] == r["sr"] and np.isnan(r["sr_alone"]) for r in ended)
     meta = json.loads((run_a / "checkpoint.json").read_text())
     assert meta["update"] == 16 and meta["finished"] is True and meta["config"]["seed"] == 0
     # where the run came from: one start, the command as given, this checkout's commit
@@ -814,6 +817,21 @@ def test_a_config_that_never_trained_is_replaced(run_a, tmp_path, capsys, monkey
     err = capsys.readouterr().err
     assert "replacing the config.yaml" in err and "interrupted (Ctrl-C) during the kitchen build" in err
     assert yaml.safe_load((d / "config.yaml").read_text())["seed"] == 0
+
+
+def test_summarize_splits_the_success_rate_by_teacher():
+    """sr_teacher / sr_alone: the success rate of the window's episodes with / without the
+    teacher, which recombine to sr; NaN where the window has none of that kind."""
+    from gtajax.learn.trainer import WINDOW_KEYS, summarize
+
+    m = {k: 0.0 for k in WINDOW_KEYS}
+    m.update(episodes=20.0, success=7.0, length=900.0, teacher_episodes=15.0, teacher_success=6.0)
+    f = summarize(m)
+    assert f["sr_teacher"] == 6 / 15 and f["sr_alone"] == 1 / 5 and f["teacher_pct"] == 75.0
+    assert f["sr"] == pytest.approx((15 * f["sr_teacher"] + 5 * f["sr_alone"]) / 20)
+    m.update(teacher_episodes=0.0, teacher_success=0.0)
+    f = summarize(m)
+    assert np.isnan(f["sr_teacher"]) and f["sr_alone"] == 7 / 20 == pytest.approx(f["sr"])
 
 
 def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():

@@ -182,7 +182,8 @@ def zero_sums() -> dict:
     """The rollout's metric accumulators (gtajax.metrics.SUM_KEYS and λ's)."""
     z = {k: jnp.zeros((), F32) for k in metrics_lib.SUM_KEYS}
     z.update(lambda0=jnp.zeros((), F32), lambda_final=jnp.zeros((), F32),
-             lambda_final_frac=jnp.zeros((), F32), teacher_episodes=jnp.zeros((), F32))
+             lambda_final_frac=jnp.zeros((), F32), teacher_episodes=jnp.zeros((), F32),
+             teacher_success=jnp.zeros((), F32))
     return z
 
 
@@ -212,7 +213,8 @@ def rollout(s: PPOSetup, state: TrainState, eparams, key):
         dm = done.astype(F32)
         sums.update(lambda0=jnp.sum(ep["lambda0"] * dm), lambda_final=jnp.sum(ep["lambda_final"] * dm),
                     lambda_final_frac=jnp.sum(dm * ep["lambda_final"] / jnp.maximum(ep["lambda0"], 1e-6)),
-                    teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)))
+                    teacher_episodes=jnp.sum(dm * ep["teacher"].astype(F32)),
+                    teacher_success=jnp.sum(dm * ep["teacher"].astype(F32) * ep["success"].astype(F32)))
         acc = jax.tree.map(jnp.add, acc, sums)
         # the frozen features kept for the update: its epochs then never rerun the encoder
         tr = {"obs": dict(cobs, percept=feats), "reset": reset, "action": action, "logp": logp,

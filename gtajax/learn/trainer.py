@@ -201,7 +201,13 @@ def summarize(m: dict) -> dict:
     fin["lambda_final"] = float(m["lambda_final"] / n) if n else float("nan")
     fin["lambda_final_frac"] = float(m["lambda_final_frac"] / n) if n else float("nan")
     fin["teacher_pct"] = float(100.0 * m["teacher_episodes"] / n) if n else float("nan")
+    # the success rate of the episodes with the teacher and of those without (a Semi curriculum's
+    # two halves: does it use its teacher, and does it still search alone?)
+    nt, st = float(m["teacher_episodes"]), float(m["teacher_success"])
+    fin["sr_teacher"] = st / nt if nt else float("nan")
+    fin["sr_alone"] = (float(m["success"]) - st) / (n - nt) if n - nt else float("nan")
     return fin
 
 
-WINDOW_KEYS = (*metrics_lib.SUM_KEYS, "lambda0", "lambda_final", "lambda_final_frac", "teacher_episodes")
+WINDOW_KEYS = (*metrics_lib.SUM_KEYS, "lambda0", "lambda_final", "lambda_final_frac", "teacher_episodes",
+               "teacher_success")
