@@ -6,7 +6,6 @@ References are independent: NumPy hand computations, slow Python loops, and
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -264,8 +263,8 @@ def test_ppo_loss_vs_numpy():
 
 
 def test_weighted_ppo_loss_equals_repeated_samples():
-    """``valid`` weights (absent_share's teacher-absent weight): a sample of weight 3 counts as
-    the same sample three times in a plain average."""
+    """``valid`` weights: a sample of weight 3 counts as the same sample three times in a plain
+    average."""
     n, a = 6, 4
     w = np.array([1, 3, 1, 3, 3, 1])
     logits = RNG.normal(size=(n, a)).astype(np.float32)
@@ -287,30 +286,6 @@ def test_weighted_ppo_loss_equals_repeated_samples():
     plain, _ = ppo_loss_from_outputs(jnp.asarray(logits), jnp.asarray(values),
                                      {k: jnp.asarray(v) for k, v in batch.items()}, PPOLossConfig(normalize_advantages=False))
     assert abs(float(plain) - float(loss)) > 1e-3  # the weights matter
-
-
-def test_absent_weight_gives_absent_samples_their_share():
-    """absent_share's weight k: (1 - η) k / ((1 - η) k + η) = share where that needs k >= 1, else 1;
-    only teacher-absent steps get it, and at 1 there are no weights at all (the plain program)."""
-    from gtajax.learn.config import CURRICULA, ConfigError, TrainConfig, absent_weight, check_config
-    from gtajax.learn.ppo import PPOSetup, loss_weights
-    assert absent_weight("semi75", 0.5) == pytest.approx(3.0)
-    for c in CURRICULA:
-        eta = CURRICULA[c][1]
-        for share in (0.0, 0.3, 0.5, 0.9):
-            k = absent_weight(c, share)
-            assert k >= 1.0
-            if 0 < eta < 1 and k > 1:
-                assert (1 - eta) * k / ((1 - eta) * k + eta) == pytest.approx(share)
-            else:  # no absent samples, no present ones, or absent already carry the share
-                assert k == 1.0 and (eta in (0.0, 1.0) or share == 0 or 1 - eta >= share)
-    setup = functools.partial(PPOSetup, None, None, None, None, 4, 4, 2, 1, 1, 0.99, 0.95, True, 0.5, 1e-5, 0.5)
-    present = jnp.asarray([[True, False], [False, True]])
-    assert loss_weights(setup(), present) is None
-    np.testing.assert_array_equal(loss_weights(setup(absent_weight=3.0), present), [[1, 3], [3, 1]])
-    for bad in (-0.1, 1.0):
-        with pytest.raises(ConfigError, match="absent_share"):
-            check_config(TrainConfig(absent_share=bad), 1)
 
 
 # ----------------------------------------------------------------------------- GRU

@@ -871,6 +871,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert run_identity(raw) != run_identity(config_dict(TrainConfig(curriculum="semi75", seed=2)))
     with pytest.raises(UserError, match="stop_pos_weight=5.0.*S0 and S1.*390041f"):
         config_from_dict({"stop_pos_weight": 5.0})
+    assert config_from_dict({"curriculum": "semi75", "absent_share": 0.0}) == config_from_dict({"curriculum": "semi75"})
+    with pytest.raises(UserError, match="absent_share=0.5.*U2.*60ce4f2"):
+        config_from_dict({"curriculum": "semi75", "absent_share": 0.5})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

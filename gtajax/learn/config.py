@@ -78,10 +78,6 @@ class TrainConfig:
     stop_gate: bool = option(True, "the Stop decision belongs to that head: Stop with probability sigmoid(stop_sharpness "
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
-    absent_share: float = option(0.0, "least share of the PPO loss's weight carried by teacher-absent samples in a "
-                                 "Semi curriculum (0.5 weighs Semi-75's teacher-absent steps 3x; no effect where "
-                                 "absent samples already carry that much, or without a teacher; 0 = the plain "
-                                 "average)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
@@ -130,21 +126,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if not 0.0 <= cfg.absent_share < 1.0:
-        raise ConfigError(f"absent_share must be in [0, 1), got {cfg.absent_share!r}")
     if any(int(x) <= 0 for x in cfg.backbone):
         raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
-
-
-def absent_weight(curriculum: str, share: float) -> float:
-    """The PPO loss's weight on a teacher-absent sample relative to a teacher-present one, so that
-    absent samples carry at least ``share`` of the weight at the curriculum's η (paper §IV): the
-    k >= 1 with (1 - η) k / ((1 - η) k + η) = share, and 1 where that needs none (η = 0 or 1, or
-    absent samples already carry ``share``). Semi-75 at share 0.5: k = 3."""
-    eta = CURRICULA[curriculum][1]
-    if share <= 0.0 or eta <= 0.0 or eta >= 1.0:
-        return 1.0
-    return max(1.0, share * eta / ((1.0 - eta) * (1.0 - share)))
 
 
 # keys that describe this process, not the run: on resume=true they come from the command line
@@ -171,6 +154,9 @@ REMOVED_WHY = ("the from-scratch CNN encoder (perception=false, encoder, encoder
 REMOVED_LEVERS = {
     "stop_pos_weight": (1.0, "the Stop head's weight on its positive steps lost issue 22's trials S0 and S1 "
                              "(experiments/results/trials.md)", "390041f"),
+    "absent_share": (0.0, "weighting Semi-75's teacher-absent samples 3x in the PPO loss (absent_share=0.5) lost "
+                          "issue 22's trial U2: +1.0 point without the teacher, -4.9 with it "
+                          "(experiments/results/trials.md)", "60ce4f2"),
 }
 
 

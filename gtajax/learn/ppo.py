@@ -171,7 +171,6 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
-    absent_weight: float = 1.0  # loss weight of a teacher-absent sample (config.absent_weight)
 
     @property
     def feedback(self) -> str:
@@ -255,15 +254,6 @@ def stop_head_loss(stop_logit, stop_ok):
     return -jnp.mean(y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit))
 
 
-def loss_weights(s: PPOSetup, teacher_present):
-    """The PPO loss's per-sample weights ``[T, B]`` (``absent_weight`` on teacher-absent steps, 1
-    elsewhere; ``config.absent_weight``), or None where they are all 1: a static choice, so the
-    plain average's program is unchanged."""
-    if s.absent_weight == 1.0:
-        return None
-    return jnp.where(teacher_present, 1.0, s.absent_weight).astype(F32)
-
-
 def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
     """GAE, then ``update_epochs`` epochs over ``num_minibatches`` minibatches of whole env
     sequences (BPTT from the rollout's initial GRU state): ``(state, mean metrics)``."""
@@ -272,9 +262,6 @@ def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
             "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv, "returns": ret}
     if s.policy.stop_head:
         data["stop_ok"] = traj["stop_ok"]
-    weights = loss_weights(s, traj["obs"]["teacher_present"])
-    if weights is not None:
-        data["valid"] = weights
     h0 = traj["hidden0"]
     grad_fn = jax.value_and_grad(lambda p, mb: loss(s, p, mb, eparams), has_aux=True)
     M = s.num_minibatches

@@ -34,7 +34,7 @@ from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.learn import perception as perception_lib
 from gtajax.learn import ppo
 from gtajax.learn.adam import adam_init, linear_schedule
-from gtajax.learn.config import CURRICULA, ConfigError, TrainConfig, absent_weight, check_config  # noqa: F401 - trainer.check_config
+from gtajax.learn.config import CURRICULA, ConfigError, TrainConfig, check_config  # noqa: F401 - trainer.check_config
 from gtajax.learn.policy import PolicyConfig, init_policy, initial_hidden
 from gtajax.learn.agent import compact_obs
 from gtajax.learn.ppo import AXIS, PPOLossConfig, TrainState
@@ -149,8 +149,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         schedule=linear_schedule(cfg.lr, opt_steps) if cfg.anneal_lr else (lambda k: jnp.asarray(cfg.lr, F32)),
         num_envs=B, local_envs=B // len(devices), num_steps=T, num_minibatches=M,
         update_epochs=cfg.update_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, norm_adv=cfg.norm_adv,
-        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef,
-        absent_weight=absent_weight(cfg.curriculum, cfg.absent_share))
+        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef)
 
     def init_fn(key, env_params):  # the global view: every env, then sharded by out_shardings
         k_params, k_env, k_run = jax.random.split(key, 3)
