@@ -312,8 +312,9 @@ def test_end_to_end_writes_every_file(run_a):
     assert sum(r["episodes"] for r in rows) > 0
     assert all(np.isfinite(r["loss"]) for r in rows)
     # a Feedback run's episodes all have the teacher: its SR with the teacher is its SR, alone none
+    # (NaN, written as null like every undefined figure)
     ended = [r for r in rows if r["episodes"]]
-    assert ended and all(r["sr_teacher"] == r["sr"] and np.isnan(r["sr_alone"]) for r in ended)
+    assert ended and all(r["sr_teacher"] == pytest.approx(r["sr"]) and r["sr_alone"] is None for r in ended)
     meta = json.loads((run_a / "checkpoint.json").read_text())
     assert meta["update"] == 16 and meta["finished"] is True and meta["config"]["seed"] == 0
     # where the run came from: one start, the command as given, this checkout's commit
