@@ -125,6 +125,25 @@ def test_gamma_from_the_baseline(runs):
     assert baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"
 
 
+def test_stop_sharpness_at_evaluation(runs, loaded, tmp_path):
+    """stop_sharpness=k evaluates the run's policy with its gated Stop at sharpness k instead of
+    its own (TINY trains at 0.5): k = 0.5 gives the run's own episodes, step for step; k = 8 makes
+    the untrained Stop head (logit < 0) stop far less, so episodes run longer; the report records k."""
+    from gtajax.evaluate import command
+    from gtajax.evaluate.__main__ import EvalArgs
+
+    own = _eval(loaded, True)["records"]
+    reps = {}
+    for k in (0.5, 8.0):
+        out = str(tmp_path / f"k{k}.json")
+        command.run(dict(dataclasses.asdict(EvalArgs()), run=runs["feedback"], episodes=3, splits=["both_seen"],
+                         teacher="present", gamma=0.5, chunk=20, stop_sharpness=k, out=out, quiet=True))
+        reps[k] = json.loads(open(out).read())
+    assert reps[0.5]["eval"]["stop_sharpness"] == 0.5 and reps[0.5]["results"][0]["records"] == own
+    sharp = reps[8.0]["results"][0]["records"]
+    assert np.mean(sharp["length"]) > np.mean(own["length"]) and sharp["target"] == own["target"]
+
+
 def test_table_writer_matches_records(loaded, tmp_path):
     from experiments import tables
 
@@ -201,6 +220,7 @@ def test_splits_key_takes_every_list_form():
     (["run={feedback}", "episodes=0"], "positive"),
     (["run={feedback}", "colour=red"], "unknown key"),
     (["run={feedback}", "random=true", "greedy=true"], "exclude"),
+    (["run={feedback}", "stop_sharpness=-1"], "stop_sharpness must be >= 0"),
 ])
 def test_bad_input_one_line(runs, tmp_path, args, message):
     empty = tmp_path / "empty"

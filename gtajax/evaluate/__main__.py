@@ -36,6 +36,9 @@ class EvalArgs:
                            "actions (both seen, teacher absent), the paper's rule (§IV-A)")
     gamma: float = option(2.0, "fixed γ when no baseline is given (the paper's value)")
     greedy: bool = option(False, "take the most likely action instead of sampling")
+    stop_sharpness: float = option(0.0, "the gated Stop's sharpness k at evaluation, Stop with probability "
+                                   "sigmoid(k * the Stop head's logit) (0 = the run's own, as trained; a larger k "
+                                   "stops only where the head is surer)")
     random: bool = option(False, "replace the run's policy by the uniform random one over its actions (the "
                              "'random policy' reference of the learning target; the run gives the action set)")
     seed: int = option(0, "evaluation seed")

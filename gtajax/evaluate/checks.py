@@ -46,6 +46,8 @@ def check_args(a: dict) -> tuple[str, tuple[str, ...]]:
     if os.path.isdir(out):
         raise UserError(f"out={out!r} is a folder; give a file path such as eval.json")
     check_writable(os.path.dirname(out) or ".", f"out={out!r}")  # before any work
+    if a["stop_sharpness"] < 0:
+        raise UserError(f"stop_sharpness must be >= 0 (0 = the run's own), got {a['stop_sharpness']}")
     if a["random"] and a["greedy"]:
         raise UserError("random=true and greedy=true exclude each other")
     splits = check_splits(a["splits"])

@@ -4,6 +4,7 @@ printed tables."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -46,6 +47,11 @@ def run(a: dict, xla_cache: bool = False) -> dict:
     if xla_cache:
         compile_cache.enable()
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
+    if a["stop_sharpness"]:
+        if not pcfg.stop_gate:
+            raise UserError(f"stop_sharpness={a['stop_sharpness']:g}: run {a['run']!r} has no gated Stop "
+                            "(trained with stop_gate=false)")
+        pcfg = dataclasses.replace(pcfg, stop_sharpness=float(a["stop_sharpness"]))
     if a["random"]:
         # zero policy head: equal logits, so sampling is uniform over the run's actions
         params = dict(params, pi={k: np.zeros_like(v) for k, v in params["pi"].items()})
