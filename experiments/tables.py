@@ -59,6 +59,8 @@ class TablesArgs:
     only_report: bool = option(False, "write the tables from what exists; train and evaluate nothing")
     train: bool = option(True, "train the missing runs (false: evaluate the finished ones, train nothing — "
                                "for runs trained elsewhere, e.g. several at a time)")
+    stop_sharpness: float = option(0.0, "evaluate the gated Stop at this sharpness (python -m gtajax.evaluate's "
+                                   "key; 0 = each run's own, as trained); use its own results folder")
 
 
 TABLE_METHODS = {1: ("baseline", "feedback", "semi25", "semi75"), 2: ("baseline", "feedback", "semi25", "semi75"),
@@ -132,7 +134,11 @@ def _archived(a, method, seed, noise=False) -> str:
 
 def _want(a, noise) -> dict:
     """The evaluation settings a report must have been made with to be used."""
-    return {"episodes": a["episodes"], "noise": noise}
+    return {"episodes": a["episodes"], "noise": noise, "stop_sharpness": a["stop_sharpness"]}
+
+
+# evaluation settings that reports older than their key were made with
+EVAL_DEFAULTS = {"stop_sharpness": 0.0}
 
 
 def _archived_report(a, method, seed, noise=False) -> dict | None:
@@ -163,7 +169,7 @@ def _matching(path, want) -> dict | None:
         raise UserError(f"unreadable evaluation report {path}: {type(e).__name__}; delete it to re-evaluate") from None
     if not isinstance(rep, dict) or not isinstance(rep.get("results"), list):
         raise UserError(f"{path} is not an evaluation report; delete it to re-evaluate")
-    if not all(rep.get("eval", {}).get(k) == v for k, v in want.items()):
+    if not all(rep.get("eval", {}).get(k, EVAL_DEFAULTS.get(k)) == v for k, v in want.items()):
         return None
     return rep if made_by_pool(rep) else None
 
@@ -194,7 +200,8 @@ def ensure_eval(a, method, seed, noise=False, archived=None) -> dict:
     (``only_report``) its ``archived`` copy, else evaluate now.  Every report used is archived, so
     the tables can be rewritten from a clone without the run folders."""
     d = _run_dir(a, method, seed)
-    name = "eval_noisy.json" if noise else "eval.json"
+    k = a["stop_sharpness"]  # a report per setting in the run folder: the as-trained eval.json stays
+    name = f"eval{'_noisy' if noise else ''}{f'_stop{k:g}' if k else ''}.json"
     path = os.path.join(d, name)
     rep = _matching(path, _want(a, noise))
     if rep is not None:
@@ -204,7 +211,7 @@ def ensure_eval(a, method, seed, noise=False, archived=None) -> dict:
     if a["only_report"]:
         raise FileNotFoundError(path)
     cmd = [sys.executable, "-m", "gtajax.evaluate", f"run={d}", f"episodes={a['episodes']}", f"out={path}",
-           "quiet=true", f"noise={'true' if noise else 'false'}"]
+           "quiet=true", f"noise={'true' if noise else 'false'}", f"stop_sharpness={k!r}"]
     if method != "baseline":
         cmd.append(_gamma_arg(a, seed))
     _sh(cmd)

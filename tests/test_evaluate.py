@@ -278,6 +278,10 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch, a
     assert tables._gamma_arg(a, 0) == f"gamma={0.1 * 3.0!r}"
     # a report made with other settings does not stand in
     assert tables._matching(tables._archived(a, "baseline", 0), {"episodes": 7, "noise": False}) is None
+    # a report made at the runs' own Stop sharpness (it names none: older than the key) is one for
+    # stop_sharpness=0, not for another sharpness
+    assert tables._matching(tables._archived(a, "baseline", 0), tables._want(a, False)) is not None
+    assert tables._matching(tables._archived(a, "baseline", 0), tables._want(dict(a, stop_sharpness=4.0), False)) is None
     # nor one made before the pooled evaluator (its results name no pool): other episodes
     old = dict(rep, results=[{k: v for k, v in r.items() if k != "pool"} for r in rep["results"]])
     tables._archive(a, "baseline", 1, False, old)
@@ -317,6 +321,14 @@ def test_tables_archive_a_finished_runs_report_and_curve(tmp_path, monkeypatch):
     (run / "eval.json").write_text(json.dumps(rep))
     monkeypatch.setattr(tables, "_sh", lambda cmd: pytest.fail(f"ran {cmd}"))
     assert tables._report(a, "feedback", 0)["results"][0]["metrics"]["sr"] == 0.5
+    # at another Stop sharpness the run is evaluated again, into its own report beside eval.json
+    ran = []
+    monkeypatch.setattr(tables, "_gamma_arg", lambda a, seed: "gamma=0.3")
+    monkeypatch.setattr(tables, "_sh", lambda cmd: (ran.append(cmd), pytest.fail("stop")))
+    with pytest.raises(pytest.fail.Exception):
+        tables.ensure_eval(dict(a, stop_sharpness=4.0, results=str(tmp_path / "results4")), "feedback", 0)
+    assert f"out={run / 'eval_stop4.json'}" in ran[0] and "stop_sharpness=4.0" in ran[0]
+    monkeypatch.setattr(tables, "_sh", lambda cmd: pytest.fail(f"ran {cmd}"))
     res = tmp_path / "results"
     assert (res / "metrics" / "feedback-s0.jsonl").read_text() == (run / "metrics.jsonl").read_text()
     assert (res / "metrics" / "feedback-s0.config.yaml").read_text() == (run / "config.yaml").read_text()
