@@ -36,9 +36,9 @@ import numpy as np  # noqa: E402
 
 from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.env.splits import split_kitchens
-from gtajax.run.provenance import command_line
 from gtajax.learn import perception as P
 from gtajax.learn.adam import adam_init, adam_update, linear_schedule
+from gtajax.run.provenance import command_line
 from gtajax.world.objects import NUM_CATEGORIES, OBJECT_CLASS_BASE
 
 
