@@ -188,8 +188,8 @@ def _gamma_arg(a, seed) -> str:
     else from its archived report (10 % of its average Δλ over all actions, both seen, teacher
     absent — the same episodes ``baseline=`` would evaluate), else the Baseline is trained."""
     d = _run_dir(a, "baseline", seed)
-    if not _finished(d):
-        m = split_metrics(_archived_report(a, "baseline", seed), "both_seen", False)
+    if not _finished(d):  # its report as trained, as evaluate's baseline= reads it (γ never at a sharper Stop)
+        m = split_metrics(_archived_report(dict(a, stop_sharpness=0.0), "baseline", seed), "both_seen", False)
         if m and m.get("all_dlambda") is not None:
             return f"gamma={0.1 * m['all_dlambda']!r}"
     return f"baseline={ensure_run(a, 'baseline', seed)}"

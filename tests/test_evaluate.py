@@ -121,6 +121,14 @@ def test_gamma_from_the_baseline(runs):
     (start,) = rep["training"]
     assert start["command"].startswith("python -m gtajax.train curriculum=baseline") and start["from_update"] == 0
     assert baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "its eval.json")
+    # a report of the Baseline at another Stop sharpness is not the Baseline as trained
+    path = os.path.join(runs["baseline"], "eval.json")
+    sharp = dict(rep, eval=dict(rep["eval"], stop_sharpness=4.0))
+    with open(path, "w") as f:
+        json.dump(sharp, f)
+    assert baseline_gamma(runs["baseline"], 3, 0, 20) == (gamma, avg, "evaluated now")
+    with open(path, "w") as f:
+        json.dump(rep, f)
     # another seed's episodes are not those of the report: evaluated again
     assert baseline_gamma(runs["baseline"], 3, 1, 20)[2] == "evaluated now"
 
@@ -276,6 +284,7 @@ def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch, a
     _, data = tables.table1(a, reps, "cmd")
     assert data["absent/baseline"]["sr/both_seen"]["mean"] == 0.25
     assert tables._gamma_arg(a, 0) == f"gamma={0.1 * 3.0!r}"
+    assert tables._gamma_arg(dict(a, stop_sharpness=4.0), 0) == f"gamma={0.1 * 3.0!r}"  # γ as trained
     # a report made with other settings does not stand in
     assert tables._matching(tables._archived(a, "baseline", 0), {"episodes": 7, "noise": False}) is None
     # a report made at the runs' own Stop sharpness (it names none: older than the key) is one for

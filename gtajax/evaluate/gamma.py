@@ -33,14 +33,17 @@ def baseline_gamma(run_dir: str, episodes: int, seed: int, chunk: int, progress=
 
 def _baseline_row(path: str, episodes: int, seed: int) -> dict | None:
     """The both-seen, teacher-absent result of a Baseline's report at ``path`` if it was made
-    with these episodes and seed by the trained, sampling policy and this evaluator (``pool``)."""
+    with these episodes and seed by the trained, sampling policy as trained (its own Stop
+    sharpness: ``stop_sharpness`` 0, or absent in reports older than that key) and this
+    evaluator (``pool``)."""
     try:
         with open(path) as f:
             rep = json.load(f)
     except (OSError, ValueError):
         return None
     e = rep.get("eval", {})
-    if (e.get("episodes"), e.get("seed"), e.get("greedy"), e.get("random")) != (episodes, seed, False, False):
+    if (e.get("episodes"), e.get("seed"), e.get("greedy"), e.get("random"), e.get("stop_sharpness", 0.0)) != \
+            (episodes, seed, False, False, 0.0):
         return None
     if not made_by_pool(rep):
         return None
