@@ -435,8 +435,7 @@ def test_out_folder_conflicts_and_bad_checkpoints(run_a, tmp_path, jax_cache, ca
 def test_one_vs_two_devices(tmp_path, jax_cache, run_a):
     """Same seed, num_minibatches=1 (TINY's): 1 device (run_a) and 2 fake devices agree within
     float rounding."""
-    args = list(TINY)
-    r2 = run_cli(args + [f"out={tmp_path / 'two'}"], jax_cache,
+    r2 = run_cli(TINY + [f"out={tmp_path / 'two'}"], jax_cache,
                  XLA_FLAGS="--xla_force_host_platform_device_count=2")
     assert r2.returncode == 0, r2.stderr
     assert json.loads((run_a / "checkpoint.json").read_text())["devices"] == 1
@@ -457,7 +456,7 @@ def test_one_vs_two_devices(tmp_path, jax_cache, run_a):
     with socket.socket() as sock:
         sock.bind(("localhost", 0))
         port = sock.getsockname()[1]
-    dist = args + [f"out={tmp_path / 'dist'}", "distributed=true", f"coordinator=localhost:{port}",
+    dist = TINY + [f"out={tmp_path / 'dist'}", "distributed=true", f"coordinator=localhost:{port}",
                    "num_processes=2"]
     worker = subprocess.Popen([sys.executable, "-m", "gtajax.train", *dist, "process_id=1"], cwd=REPO,
                               env=_env(jax_cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
