@@ -254,6 +254,33 @@ def test_replay_of_a_trained_run(runs, tmp_path):
     assert "1 episodes in kitchen_06" in r.stdout
 
 
+def test_replay_stop_sharpness(runs, loaded, tmp_path):
+    """The replay tool's ``stop_sharpness`` is the evaluator's: k = 8 makes the untrained Stop head
+    (logit < 0; TINY trains at 0.5) stop far less, so the replayed episodes run longer than at the
+    run's own k; without a run, or below 0, it is a one-line mistake; a run without the gate
+    refuses it."""
+    from gtajax.cli import UserError
+    from gtajax.evaluate.run_policy import with_stop_sharpness
+    from gtajax.replay import command, record
+    from gtajax.replay.__main__ import ReplayArgs
+
+    base = dict(dataclasses.asdict(ReplayArgs()), run=runs["feedback"], kitchen="kitchen_06", episodes=3, max_steps=40)
+    lengths = {}
+    for k in (0.0, 8.0):
+        env, policy = command.build(dict(base, stop_sharpness=k))
+        lengths[k] = [r["length"] for r in record.record_replay(env, policy, str(tmp_path / f"k{k}.rrd"), 3, 0)]
+    assert policy.loaded.pcfg.stop_sharpness == 8.0
+    assert np.mean(lengths[8.0]) > np.mean(lengths[0.0]), lengths
+    with pytest.raises(UserError, match="needs run="):
+        command.build(dict(base, run="", policy="scripted", stop_sharpness=4.0))
+    with pytest.raises(UserError, match="stop_sharpness must be >= 0"):
+        command.build(dict(base, stop_sharpness=-1.0))
+    pcfg = loaded[2]
+    with pytest.raises(UserError, match="has no gated Stop"):
+        with_stop_sharpness(dataclasses.replace(pcfg, stop_gate=False), 4.0, "somerun")
+    assert with_stop_sharpness(pcfg, 0.0, "somerun") is pcfg
+
+
 def test_tables_use_archived_reports_without_retraining(tmp_path, monkeypatch, archive_config):
     """A fresh clone has the archived reports but no run folders: the tables come from the reports,
     γ from the archived Baseline's Δλ, and nothing is trained or evaluated."""

@@ -319,6 +319,7 @@ def test_bad_input_one_line_exit_2(tmp_path):
         "policy": (["policy=greedy"], "unknown policy 'greedy'"),
         "key": (["colour=red"], "unknown key 'colour'"),
         "metrics": ([f"metrics={tmp_path / 'missing'}"], "metrics file"),
+        "sharpness": (["stop_sharpness=4"], "stop_sharpness=4 needs run=<folder>"),
     }
     envv = dict(os.environ, JAX_PLATFORMS="cpu")
     # one output path per process: they run at once, and each probes its path's writability

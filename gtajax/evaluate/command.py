@@ -4,7 +4,6 @@ printed tables."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
@@ -17,7 +16,7 @@ from gtajax.evaluate.checks import TEACHERS, check_args
 from gtajax.evaluate.episodes import evaluate_split
 from gtajax.evaluate.gamma import baseline_gamma
 from gtajax.evaluate.report import format_tables, split_progress
-from gtajax.evaluate.run_policy import load_run
+from gtajax.evaluate.run_policy import load_run, with_stop_sharpness
 from gtajax.run import provenance
 
 
@@ -47,11 +46,7 @@ def run(a: dict, xla_cache: bool = False) -> dict:
     if xla_cache:
         compile_cache.enable()
     cfg, params, pcfg, ecfg, meta = load_run(a["run"])
-    if a["stop_sharpness"]:
-        if not pcfg.stop_gate:
-            raise UserError(f"stop_sharpness={a['stop_sharpness']:g}: run {a['run']!r} has no gated Stop "
-                            "(trained with stop_gate=false)")
-        pcfg = dataclasses.replace(pcfg, stop_sharpness=float(a["stop_sharpness"]))
+    pcfg = with_stop_sharpness(pcfg, a["stop_sharpness"], a["run"])
     if a["random"]:
         # zero policy head: equal logits, so sampling is uniform over the run's actions
         params = dict(params, pi={k: np.zeros_like(v) for k, v in params["pi"].items()})

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
@@ -46,15 +47,36 @@ def load_run(run_dir: str):
     return cfg, params, pcfg, ecfg, meta
 
 
+def with_stop_sharpness(pcfg, stop_sharpness: float, run_dir):
+    """``pcfg`` with the gated Stop's sharpness k replaced (0: the run's own, as trained) — the
+    evaluation-time choice of docs/design.md §5; UserError when the run has no gated Stop."""
+    if not stop_sharpness:
+        return pcfg
+    if not pcfg.stop_gate:
+        raise UserError(f"stop_sharpness={stop_sharpness:g}: run {str(run_dir)!r} has no gated Stop "
+                        "(trained with stop_gate=false)")
+    return dataclasses.replace(pcfg, stop_sharpness=float(stop_sharpness))
+
+
 class LoadedPolicy:
     """A run's policy for one-env-at-a-time use (the replay tool): ``initial_carry`` / ``act``."""
 
     def __init__(self, run_dir: str, greedy: bool = False):
-        self.cfg, self.params, self.pcfg, self.ecfg, _ = load_run(str(run_dir))
+        self.run_dir, self.greedy = str(run_dir), greedy
+        self.cfg, self.params, self.pcfg, self.ecfg, _ = load_run(self.run_dir)
         self.env_overrides = {"feedback": self.ecfg.feedback, "resolution": self.ecfg.resolution,
                               "max_steps": self.ecfg.max_steps}
-        pcfg, feedback = self.pcfg, self.ecfg.feedback
-        self._hidden0 = lambda: initial_hidden(pcfg, 1)
+        self._act = None  # compiled on the first act, for the policy config then in force
+        self._embeddings = jnp.asarray(language.load_language_table().embeddings)
+
+    def sharpen_stop(self, stop_sharpness: float) -> "LoadedPolicy":
+        """Act with the gated Stop at sharpness k (:func:`with_stop_sharpness`; 0: as trained)."""
+        self.pcfg = with_stop_sharpness(self.pcfg, stop_sharpness, self.run_dir)
+        self._act = None
+        return self
+
+    def _compile(self):
+        pcfg, feedback, greedy = self.pcfg, self.ecfg.feedback, self.greedy
 
         @jax.jit
         def act(params, key, obs, hidden, reset, embeddings):
@@ -63,13 +85,14 @@ class LoadedPolicy:
                                            reset, noise)
             return a, hidden
 
-        self._act = act
-        self._embeddings = jnp.asarray(language.load_language_table().embeddings)
+        return act
 
     def initial_carry(self):
-        return self._hidden0(), jnp.ones((1,), jnp.float32)
+        return initial_hidden(self.pcfg, 1), jnp.ones((1,), jnp.float32)
 
     def act(self, key, obs_batch, carry):
+        if self._act is None:
+            self._act = self._compile()
         hidden, reset = carry
         a, hidden = self._act(self.params, key, obs_batch, hidden, reset, self._embeddings)
         return a, (hidden, jnp.zeros((1,), jnp.float32))

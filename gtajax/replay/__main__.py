@@ -56,6 +56,8 @@ class ReplayArgs:
     out: str = option("", "the file to write (default replay.rrd, or curves.rrd with metrics)")
     spawn: bool = option(False, "open the viewer on the file afterwards, where one can run")
     metrics: str = option("", "a run folder (its metrics.jsonl) or a .jsonl file: record training curves")
+    stop_sharpness: float = option(0.0, "with run: the gated Stop's sharpness k, as gtajax.evaluate's key (0 = the "
+                                   "run's own, as trained)")
 
 
 def main(argv: list[str]) -> int:

@@ -69,6 +69,11 @@ def check_episode_args(a: dict) -> dict:
         raise UserError(f"unknown policy {policy!r}; allowed: {', '.join(POLICIES)} (or run=<folder>)")
     if a["episodes"] <= 0:
         raise UserError(f"episodes must be a positive integer, got {a['episodes']}")
+    k = a.get("stop_sharpness", 0.0)
+    if k < 0:
+        raise UserError(f"stop_sharpness must be >= 0 (0 = the run's own), got {k}")
+    if k and not a["run"]:
+        raise UserError(f"stop_sharpness={k:g} needs run=<folder> (a trained agent's gated Stop)")
     objects.category_id(a["object"])
     split = check_split(a["split"])
     kitchen = check_kitchen(a["kitchen"] or split_kitchens(split)[0])

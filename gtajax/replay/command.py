@@ -13,7 +13,7 @@ def build(a: dict):
     ``checks.check_episode_args``); raises UserError / ValueError.  A run's policy brings the
     env fields it was trained with (``env_overrides``), which take precedence."""
     a = check_episode_args(a)
-    run_policy = load_policy(a["run"]) if a["run"] else None
+    run_policy = load_policy(a["run"], a.get("stop_sharpness", 0.0)) if a["run"] else None
     fields = dict(split=a["split"], feedback=a["feedback"], teacher=a["teacher"], resolution=a["resolution"],
                   max_steps=a["max_steps"])
     if run_policy is not None:

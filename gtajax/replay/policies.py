@@ -145,15 +145,16 @@ class RunPolicy:
         return int(np.asarray(action).reshape(-1)[0])
 
 
-def load_policy(run_dir) -> RunPolicy:
+def load_policy(run_dir, stop_sharpness: float = 0.0) -> RunPolicy:
     """The policy of a run folder's checkpoint, through ``gtajax.evaluate.run_policy.load_run_policy``: the
     one place that wires the replay to a run.  Raises ``UserError`` (one line) when the folder is
     missing, has no file named like a checkpoint (``checks.check_run_folder``), or the loader
-    refuses its checkpoint."""
+    refuses its checkpoint; ``stop_sharpness`` as ``gtajax.evaluate``'s key (UserError where the run
+    has no gated Stop)."""
     run_dir = check_run_folder(run_dir)
     try:
         loaded = load_run_policy(run_dir)
     except Exception as e:  # noqa: BLE001 - a corrupt or foreign checkpoint can fail in any way
         raise UserError(f"run folder {run_dir} has no checkpoint this gtajax can load "
                         f"({type(e).__name__}: {e})") from None
-    return RunPolicy(loaded)
+    return RunPolicy(loaded.sharpen_stop(stop_sharpness))  # outside the try: its error is the key's
