@@ -248,14 +248,12 @@ def test_replay_of_a_trained_run(runs, tmp_path):
                         "object=Apple", "episodes=1", "max_steps=20", f"out={out}"],
                        env=ENV, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    from rerun.chunk import RrdReader  # the reader the replay tests use
+    from rrd_reader import Rrd  # the reader the replay tests use
 
-    log, entities = [], set()  # the episode's action log, read back from the file
-    for chunk in RrdReader(str(out)).stream():
-        entities.add(chunk.entity_path)
-        if chunk.entity_path == "/episode_0/actions" and not chunk.is_static:
-            log += [t[0] for t in chunk.to_record_batch().column("TextLog:text").to_pylist()]
-    assert "/episode_0/camera/rgb" in entities
+    assert out.stat().st_size > 10_000
+    rrd = Rrd(str(out))
+    assert "/episode_0/camera/rgb" in rrd.temporal
+    log = rrd.texts("/episode_0/actions")
     assert log[-1].startswith("end: success=")  # one line per step, then the episode's end
     assert 1 <= len(log) - 1 <= 20 and log[0].startswith("1 ")  # at most max_steps steps
     assert "1 episodes in kitchen_06" in r.stdout

@@ -13,14 +13,13 @@ import os
 import re
 import subprocess
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 rr = pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rrd_reader import Rrd  # noqa: E402
 
 from gtajax.replay import command, curves, episode, log, policies, record, recording, surface  # noqa: E402
 from gtajax.replay.__main__ import ReplayArgs  # noqa: E402
@@ -30,43 +29,6 @@ RES = 32
 
 
 # --------------------------------------------------------------------------------------------- reading
-class Rrd:
-    """Every logged row of an .rrd: ``temporal[entity][component] = [(step, value), ...]`` and
-    ``static[entity][component] = value``."""
-
-    def __init__(self, path, timeline="step"):
-        self.temporal = defaultdict(lambda: defaultdict(list))
-        self.static = defaultdict(dict)
-        for c in RrdReader(path).stream():
-            rb = c.to_record_batch()
-            names = [n for n in rb.schema.names if ":" in n and not n.startswith("rerun.")]
-            if c.is_static:
-                for n in names:
-                    self.static[c.entity_path][n] = rb.column(n)[rb.num_rows - 1].as_py()
-                continue
-            if timeline not in rb.schema.names:
-                continue
-            steps = rb.column(timeline).to_pylist()
-            for n in names:
-                col = rb.column(n)
-                for i, s in enumerate(steps):
-                    if col[i].is_valid:
-                        self.temporal[c.entity_path][n].append((s, col[i]))
-        for comps in self.temporal.values():
-            for n in comps:
-                comps[n].sort(key=lambda sv: sv[0])
-
-    def steps(self, entity, component):
-        return [s for s, _ in self.temporal[entity][component]]
-
-    def values(self, entity, component):
-        """The logged batches (lists), one per row."""
-        return [v.as_py() for _, v in self.temporal[entity][component]]
-
-    def texts(self, entity, component="TextLog:text"):
-        return [v[0] for v in self.values(entity, component)]
-
-
 def rgba(packed):
     """uint8 [N, 4] from rerun's packed 0xRRGGBBAA colours."""
     p = np.asarray(packed, np.uint64)
