@@ -79,6 +79,8 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
+    teacher_input: str = option("gru", "where the teacher flag enters the policy: gru (the GRU's input) | backbone "
+                                    "(after the GRU: one memory for both teacher settings)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
