@@ -656,39 +656,3 @@ def test_stop_head_loss_against_numpy():
     p = 1 / (1 + np.exp(-x.astype(np.float64)))
     ref = -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
     np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))), ref, rtol=1e-5)
-
-
-def test_teacher_flag_after_the_gru(jit_step, jit_seq):
-    """teacher_input="backbone": the flag leaves the GRU's input (its state is then the same with
-    and without the teacher) and joins the backbone's first layer (the logits still read it);
-    the sequence version equals the steps; an unknown place is refused."""
-    cfg = dataclasses.replace(TINY, teacher_input="backbone")
-    assert cfg.gru_input_size == TINY.gru_input_size - 1
-    params = _tiny_params(cfg)
-    assert params["backbone"]["layer0"]["w"].shape[0] == cfg.gru_size + 1
-    b = 6
-    obs = _obs(cfg, (b,), seed=5)
-    flipped = dict(obs, teacher_present=~obs["teacher_present"])
-    h0 = jnp.asarray(RNG.normal(size=(b, 8)), jnp.float32)
-    lg, _, h = jit_step(params, cfg, obs, h0, jnp.zeros(b))
-    lg_f, _, h_f = jit_step(params, cfg, flipped, h0, jnp.zeros(b))
-    np.testing.assert_array_equal(np.asarray(h), np.asarray(h_f))
-    assert not np.allclose(np.asarray(lg), np.asarray(lg_f))
-    # the backbone's input is [h, flag], written out
-    z = np.concatenate([np.asarray(h), np.asarray(obs["teacher_present"], np.float32)[:, None]], axis=1)
-    p = jax.tree.map(np.asarray, params)
-    for i in range(len(cfg.backbone)):
-        z = np.maximum(z @ p["backbone"][f"layer{i}"]["w"] + p["backbone"][f"layer{i}"]["b"], 0)
-    np.testing.assert_allclose(np.asarray(jit_step(params, cfg, obs, h0, jnp.zeros(b))[1]),
-                               (z @ p["v"]["w"] + p["v"]["b"])[:, 0], rtol=1e-5, atol=1e-6)
-    t_len, bs = 4, 3
-    seq = _obs(cfg, (t_len, bs), seed=6)
-    logits, values, h_last = jit_seq(params, cfg, seq, jnp.zeros((bs, 8)), jnp.zeros((t_len, bs)))
-    hs = jnp.zeros((bs, 8))
-    for t in range(t_len):
-        lt, vt, hs = jit_step(params, cfg, {k: (v if k == "target_rows" else v[t]) for k, v in seq.items()},
-                              hs, jnp.zeros(bs))
-        np.testing.assert_allclose(logits[t], lt, atol=1e-5)
-        np.testing.assert_allclose(values[t], vt, atol=1e-5)
-    with pytest.raises(ValueError, match="teacher_input 'head'; allowed: gru, backbone"):
-        PolicyConfig(teacher_input="head")

@@ -874,6 +874,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"curriculum": "semi75", "absent_share": 0.0}) == config_from_dict({"curriculum": "semi75"})
     with pytest.raises(UserError, match="absent_share=0.5.*U2.*60ce4f2"):
         config_from_dict({"curriculum": "semi75", "absent_share": 0.5})
+    assert config_from_dict({"curriculum": "semi75", "teacher_input": "gru"}) == config_from_dict({"curriculum": "semi75"})
+    with pytest.raises(UserError, match="teacher_input='backbone'.*LF2.*5018941"):
+        config_from_dict({"curriculum": "semi75", "teacher_input": "backbone"})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

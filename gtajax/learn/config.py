@@ -79,8 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    teacher_input: str = option("gru", "where the teacher flag enters the policy: gru (the GRU's input) | backbone "
-                                    "(after the GRU: one memory for both teacher settings)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -159,6 +157,9 @@ REMOVED_LEVERS = {
     "absent_share": (0.0, "weighting Semi-75's teacher-absent samples 3x in the PPO loss (absent_share=0.5) lost "
                           "issue 22's trial U2: +1.0 point without the teacher, -4.9 with it "
                           "(experiments/results/trials.md)", "60ce4f2"),
+    "teacher_input": ("gru", "feeding the teacher flag to the backbone after the GRU (teacher_input=backbone) lost "
+                             "issue 22's trial LF2: -0.1 point without the teacher, -7.8 with it "
+                             "(experiments/results/trials.md)", "5018941"),
 }
 
 

@@ -47,7 +47,6 @@ from gtajax.learn import perception as perception_lib
 from gtajax.learn.layers import F32, dense_apply, dense_init, patch_conv_init, relu, space_to_depth
 
 SQRT2 = math.sqrt(2.0)
-TEACHER_INPUTS = ("gru", "backbone")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,14 +104,8 @@ class PolicyConfig:
     supervised loss when Stop would succeed."""
     stop_sharpness: float = 2.0
     """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
-    teacher_input: str = "gru"
-    """Where the teacher flag enters: ``"gru"`` (the GRU's input) or ``"backbone"`` (after the
-    GRU, into the backbone's first layer: the recurrent memory is then the same function of the
-    observations with and without the teacher, and only the backbone and heads read the flag)."""
 
     def __post_init__(self):
-        if self.teacher_input not in TEACHER_INPUTS:
-            raise ValueError(f"teacher_input {self.teacher_input!r}; allowed: {', '.join(TEACHER_INPUTS)}")
         if self.image_size % 8 or self.image_size <= 0:
             raise ValueError(f"image_size {self.image_size} is not a positive multiple of 8 (the frozen "
                              "encoder's 4x4 patches, then the 2x2 merge)")
@@ -130,7 +123,7 @@ class PolicyConfig:
 
     @property
     def gru_input_size(self) -> int:
-        n = self.encoder_out + self.target_proj + int(self.teacher_input == "gru") + (self.num_actions + 1)
+        n = self.encoder_out + self.target_proj + 1 + (self.num_actions + 1)
         n += int(self.use_mask) + int(self.target_presence)  # the whole-view flags (gru_inputs)
         if self.use_feedback_scalar:
             n += 1
@@ -167,7 +160,7 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
     if cfg.use_feedback_embedding:
         params["feedback"] = dense_init(next(keys), cfg.embedding_dim, cfg.feedback_proj)
     params["gru"] = gru_lib.gru_init(next(keys), cfg.gru_input_size, cfg.gru_size)
-    n = cfg.gru_size + int(cfg.teacher_input == "backbone")
+    n = cfg.gru_size
     backbone = {}
     for i, w in enumerate(cfg.backbone):
         backbone[f"layer{i}"] = dense_init(next(keys), n, w)
@@ -263,8 +256,9 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
         summary.append(mp.max(axis=(1, 2))[:, None])
     if cfg.target_presence:
         summary.append(pr.max(axis=(1, 2))[:, None])
-    flag = [jnp.asarray(obs["teacher_present"], F32)[:, None]] if cfg.teacher_input == "gru" else []
-    feats = [image, target, *flag, _prev_action_onehot(cfg, obs["prev_action"], reset)] + summary
+    feats = [image, target,
+             jnp.asarray(obs["teacher_present"], F32)[:, None],
+             _prev_action_onehot(cfg, obs["prev_action"], reset)] + summary
     if cfg.use_feedback_scalar:
         feats.append(jnp.asarray(obs["feedback_scalar"], F32)[:, None])
     if cfg.use_feedback_embedding:
@@ -272,24 +266,16 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
     return jnp.concatenate(feats, axis=-1)
 
 
-def backbone(params, h, teacher=None):
-    """The shared ReLU backbone after the GRU; ``teacher`` (the flag, ``[...]``) joins its input
-    when the policy reads it there (``teacher_input="backbone"``)."""
-    if teacher is not None:
-        h = jnp.concatenate([h, jnp.asarray(teacher, F32)[..., None]], axis=-1)
+def backbone(params, h):
+    """The shared ReLU backbone after the GRU."""
     for i in range(len(params["backbone"])):
         h = relu(dense_apply(params["backbone"][f"layer{i}"], h))
     return h
 
 
-def heads(params, h, stop_gate: float | bool = False, teacher=None):
+def heads(params, h, stop_gate: float | bool = False):
     """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
-    return _heads_from(params, backbone(params, h, teacher), stop_gate)[:2]
-
-
-def _backbone_teacher(cfg: PolicyConfig, obs):
-    """The teacher flag for the backbone, or None when it went into the GRU."""
-    return obs["teacher_present"] if cfg.teacher_input == "backbone" else None
+    return _heads_from(params, backbone(params, h), stop_gate)[:2]
 
 
 def _heads_from(params, z, stop_gate: float | bool):
@@ -320,7 +306,7 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     """
     x = gru_inputs(params, cfg, obs, reset)
     h = gru_lib.gru_apply(params["gru"], x, hidden, reset)
-    logits, value = heads(params, h, cfg.stop_sharpness if cfg.stop_gate else False, _backbone_teacher(cfg, obs))
+    logits, value = heads(params, h, cfg.stop_sharpness if cfg.stop_gate else False)
     return logits, value, h
 
 
@@ -342,8 +328,7 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    z = backbone(params, hs, _backbone_teacher(cfg, obs_seq))
-    logits, values, stop = _heads_from(params, z, cfg.stop_sharpness if cfg.stop_gate else False)
+    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_sharpness if cfg.stop_gate else False)
     if with_stop:
         return logits, values, h_last, stop
     return logits, values, h_last
