@@ -79,6 +79,9 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
+    mask_into_presence: bool = option(False, "the teacher's mask joins the encoder's target-presence map (their "
+                                         "maximum) instead of its own channel: one input says where the target is "
+                                         "(needs target_presence; mask modes only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
