@@ -454,12 +454,6 @@ def jit_seq():
     return jax.jit(apply_policy_seq, static_argnums=1)
 
 
-def test_mask_into_presence_needs_both_inputs():
-    for bad in (dict(use_mask=False), dict(target_presence=False)):
-        with pytest.raises(ValueError, match="mask_into_presence needs both"):
-            dataclasses.replace(TINY, mask_into_presence=True, **bad)
-
-
 def test_policy_config_defaults_and_errors():
     cfg = PolicyConfig()
     assert cfg.image_size == 32 and cfg.gru_size == 128 and cfg.backbone == (256, 256)
@@ -471,20 +465,14 @@ def test_policy_config_defaults_and_errors():
             PolicyConfig(image_size=bad)
 
 
-@pytest.mark.parametrize("into_presence", [False, True], ids=["mask_channel", "mask_into_presence"])
-def test_gru_inputs_against_numpy(tiny_policy, into_presence):
+def test_gru_inputs_against_numpy(tiny_policy):
     """The policy's input, written out in NumPy from the frozen encoder's features: target gate,
     any-pixel mask patches, the presence map at the target's category, the 2x2 merge, the dense
-    layer, then the target projection, teacher flag, previous action and whole-view flags; with
-    ``mask_into_presence`` the mask's patches join the presence map by their maximum instead of
-    a channel and a flag of their own."""
+    layer, then the target projection, teacher flag, previous action and whole-view flags."""
     from gtajax.learn.perception import features
     from gtajax.learn.policy import gru_inputs
 
-    cfg, n = dataclasses.replace(TINY, mask_into_presence=into_presence), 4
-    if into_presence:
-        tiny_policy = _tiny_params(cfg)
-        assert cfg.gru_input_size == TINY.gru_input_size - 1
+    cfg, n = TINY, 4
     obs = _obs(cfg, (n,), seed=11)
     obs["prev_action"] = jnp.asarray([-1, 0, 6, 3], jnp.int32)
     p = jax.tree.map(np.asarray, tiny_policy)
@@ -503,24 +491,17 @@ def test_gru_inputs_against_numpy(tiny_policy, into_presence):
                 mask[i, y, x] = bool(obs["mask_gate"][i]) and bit[i, 4 * y:4 * y + 4, 4 * x:4 * x + 4].any()
                 t = int(obs["target_index"][i])
                 pres[i, y, x] = 1 / (1 + np.exp(-(f[i, y, x] @ ow[:, t] + ob[t])))
-    pres0 = pres.copy()
-    if into_presence:
-        pres = np.maximum(pres, mask)
-        h = np.concatenate([f * gate[:, None, None, :], pres[..., None]], axis=-1)  # [n, 2, 2, 6]
-    else:
-        h = np.concatenate([f * gate[:, None, None, :], mask[..., None], pres[..., None]], axis=-1)  # [n, 2, 2, 7]
-    patch = h.reshape(n, 4 * h.shape[-1])  # one 2x2 patch, rows (dy, dx, c)
+    h = np.concatenate([f * gate[:, None, None, :], mask[..., None], pres[..., None]], axis=-1)  # [n, 2, 2, 7]
+    patch = h.reshape(n, 4 * 7)  # one 2x2 patch, rows (dy, dx, c)
     merged = relu(patch @ p["encoder"]["merge"]["w"] + p["encoder"]["merge"]["b"])
     image = relu(merged @ p["encoder"]["dense"]["w"] + p["encoder"]["dense"]["b"])
     prev = np.eye(8)[[7, 0, 6, 3]]
-    flags = [pres.max(axis=(1, 2))[:, None]] if into_presence else [mask.max(axis=(1, 2))[:, None], pres.max(axis=(1, 2))[:, None]]
-    ref = np.concatenate([image, target, np.asarray(obs["teacher_present"], np.float32)[:, None], prev, *flags,
+    ref = np.concatenate([image, target, np.asarray(obs["teacher_present"], np.float32)[:, None], prev,
+                          mask.max(axis=(1, 2))[:, None], pres.max(axis=(1, 2))[:, None],
                           np.asarray(obs["feedback_scalar"])[:, None],
                           relu(np.asarray(obs["feedback_embedding"]) @ p["feedback"]["w"] + p["feedback"]["b"])], axis=1)
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-5)
     assert 0 < mask.sum() < mask.size  # the mask and its gate both mattered
-    if into_presence:  # and the maximum took the mask somewhere the encoder was less sure
-        assert np.any(mask > pres0)
 
 
 def test_target_table_equals_per_row_embedding():

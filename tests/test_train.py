@@ -877,6 +877,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"curriculum": "semi75", "teacher_input": "gru"}) == config_from_dict({"curriculum": "semi75"})
     with pytest.raises(UserError, match="teacher_input='backbone'.*LF2.*5018941"):
         config_from_dict({"curriculum": "semi75", "teacher_input": "backbone"})
+    assert config_from_dict({"mask_into_presence": False}) == config_from_dict({})
+    with pytest.raises(UserError, match="mask_into_presence=True.*MP2.*db566d5"):
+        config_from_dict({"mask_into_presence": True})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

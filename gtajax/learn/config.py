@@ -79,9 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    mask_into_presence: bool = option(False, "the teacher's mask joins the encoder's target-presence map (their "
-                                         "maximum) instead of its own channel: one input says where the target is "
-                                         "(needs target_presence; mask modes only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -163,6 +160,9 @@ REMOVED_LEVERS = {
     "teacher_input": ("gru", "feeding the teacher flag to the backbone after the GRU (teacher_input=backbone) lost "
                              "issue 22's trial LF2: -0.1 point without the teacher, -7.8 with it "
                              "(experiments/results/trials.md)", "5018941"),
+    "mask_into_presence": (False, "merging the teacher's mask into the encoder's target-presence map "
+                                  "(mask_into_presence=true) lost issue 22's trial MP2: +1.0 point without the "
+                                  "teacher, -13.8 with it (experiments/results/trials.md)", "db566d5"),
 }
 
 

@@ -104,23 +104,11 @@ class PolicyConfig:
     supervised loss when Stop would succeed."""
     stop_sharpness: float = 2.0
     """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
-    mask_into_presence: bool = False
-    """The feedback mask's patches join the target-presence map (their maximum) instead of a
-    channel and a whole-view flag of their own: one input says where the target is, whether the
-    teacher or the frozen encoder says so, and the weights reading it learn from both (needs
-    ``use_mask`` and ``target_presence``)."""
 
     def __post_init__(self):
-        if self.mask_into_presence and not (self.use_mask and self.target_presence):
-            raise ValueError("mask_into_presence needs both the feedback mask (use_mask) and target_presence")
         if self.image_size % 8 or self.image_size <= 0:
             raise ValueError(f"image_size {self.image_size} is not a positive multiple of 8 (the frozen "
                              "encoder's 4x4 patches, then the 2x2 merge)")
-
-    @property
-    def mask_channel(self) -> bool:
-        """The feedback mask has a channel (and a whole-view flag) of its own."""
-        return self.use_mask and not self.mask_into_presence
 
     @property
     def encoder_grid(self) -> int:
@@ -136,7 +124,7 @@ class PolicyConfig:
     @property
     def gru_input_size(self) -> int:
         n = self.encoder_out + self.target_proj + 1 + (self.num_actions + 1)
-        n += int(self.mask_channel) + int(self.target_presence)  # the whole-view flags (gru_inputs)
+        n += int(self.use_mask) + int(self.target_presence)  # the whole-view flags (gru_inputs)
         if self.use_feedback_scalar:
             n += 1
         if self.use_feedback_embedding:
@@ -158,7 +146,7 @@ def init_policy(key, cfg: PolicyConfig, perception_params=None):
     pp = perception_params
     c = int(pp["conv3"]["b"].shape[0])  # the frozen feature map's channels
     enc = {"gate": dense_init(next(keys), cfg.target_proj, c, gain=1.0),
-           "merge": patch_conv_init(next(keys), 2, c + int(cfg.mask_channel) + int(cfg.target_presence),
+           "merge": patch_conv_init(next(keys), 2, c + int(cfg.use_mask) + int(cfg.target_presence),
                                     cfg.perception_merge)}
     if cfg.encoder_dense:
         enc["dense"] = dense_init(next(keys), cfg.encoder_grid ** 2 * cfg.perception_merge, cfg.encoder_dense)
@@ -197,7 +185,7 @@ def encode_percept(params, cfg: PolicyConfig, feats, target, mask_patch=None, pr
     n = feats.shape[0]
     h = feats * jax.nn.sigmoid(dense_apply(enc["gate"], target))[:, None, None, :]
     extra = []
-    if cfg.mask_channel:
+    if cfg.use_mask:
         if mask_patch is None:
             raise ValueError("PolicyConfig.use_mask is set but obs has no 'mask_gate'")
         extra.append(mask_patch[..., None])
@@ -262,11 +250,9 @@ def gru_inputs(params, cfg: PolicyConfig, obs, reset=None):
     f = obs["percept"] if "percept" in obs else percept(params, obs["pixels"])
     mp = mask_patches(obs["pixels"], obs["mask_gate"], f.shape[1]) if cfg.use_mask else None
     pr = presence_map(params, f, jnp.asarray(obs["target_index"], jnp.int32)) if cfg.target_presence else None
-    if cfg.mask_into_presence:
-        pr = jnp.maximum(pr, mp)
     image = encode_percept(params, cfg, f, target, mp, pr)
     summary = []
-    if cfg.mask_channel:
+    if cfg.use_mask:
         summary.append(mp.max(axis=(1, 2))[:, None])
     if cfg.target_presence:
         summary.append(pr.max(axis=(1, 2))[:, None])
