@@ -139,6 +139,8 @@ def test_help_lists_every_key(capsys):
     (["resolution=20"], ["20"]),
     (["perception=false"], ["perception", "removed", "frozen"]),
     (["encoder=[8,16]"], ["encoder", "removed"]),
+    (["stop_blind_coef=-1"], ["stop_blind_coef", "-1"]),
+    (["stop_blind_coef=0.5", "stop_aux_coef=0", "stop_gate=false"], ["stop_blind_coef", "stop_aux_coef"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main

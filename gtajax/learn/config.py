@@ -79,6 +79,9 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
+    stop_blind_coef: float = option(0.0, "weight of the Stop head's lesson replayed without the teacher: every "
+                                     "teacher-present step's Stop label taught again with the teacher taken out of "
+                                     "the input (0 = off; curricula with a teacher only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -126,6 +129,9 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
+    if cfg.stop_blind_coef < 0 or (cfg.stop_blind_coef > 0 and not cfg.stop_aux_coef > 0):
+        raise ConfigError(f"stop_blind_coef={cfg.stop_blind_coef} needs the Stop head (stop_aux_coef > 0) and "
+                          "must be >= 0")
     if any(int(x) <= 0 for x in cfg.backbone):
         raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
 
