@@ -79,9 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    stop_blind_coef: float = option(0.0, "weight of the Stop head's lesson replayed without the teacher: every "
-                                     "teacher-present step's Stop label taught again with the teacher taken out of "
-                                     "the input (0 = off; curricula with a teacher only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -129,9 +126,6 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if cfg.stop_blind_coef < 0 or (cfg.stop_blind_coef > 0 and not cfg.stop_aux_coef > 0):
-        raise ConfigError(f"stop_blind_coef={cfg.stop_blind_coef} needs the Stop head (stop_aux_coef > 0) and "
-                          "must be >= 0")
     if any(int(x) <= 0 for x in cfg.backbone):
         raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
 
@@ -169,6 +163,9 @@ REMOVED_LEVERS = {
     "mask_into_presence": (False, "merging the teacher's mask into the encoder's target-presence map "
                                   "(mask_into_presence=true) lost issue 22's trial MP2: +1.0 point without the "
                                   "teacher, -13.8 with it (experiments/results/trials.md)", "db566d5"),
+    "stop_blind_coef": (0.0, "replaying the Stop head's lesson without the teacher (stop_blind_coef=0.5) lost "
+                             "issue 22's trial SB2: +1.0 point without the teacher, -4.2 with it "
+                             "(experiments/results/trials.md)", "1ed0cc3"),
 }
 
 

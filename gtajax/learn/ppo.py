@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 
 from gtajax import metrics as metrics_lib
-from gtajax.env import language
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_update, clip_by_global_norm
 from gtajax.learn.agent import act, compact_obs, policy_obs
@@ -172,7 +171,6 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
-    stop_blind_coef: float = 0.0  # 0 unless the curriculum has a teacher (learn/trainer.py)
 
     @property
     def feedback(self) -> str:
@@ -247,35 +245,7 @@ def loss(s: PPOSetup, params, mb, eparams):
     logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
     total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
     bce = stop_head_loss(stop_logit, mb["stop_ok"])
-    total, aux = total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
-    if s.stop_blind_coef > 0:
-        blind = stop_blind_loss(s, params, mb, eparams)
-        total, aux = total + s.stop_blind_coef * blind, dict(aux, stop_blind_loss=blind)
-    return total, aux
-
-
-def blind_obs(cobs: dict) -> dict:
-    """Compact obs as they would read without a teacher: the same frames, targets and actions,
-    the teacher flag off, so the derived answers are the teacher-absent ones (no mask, binary
-    -1, the language target sentence; learn/agent.py :func:`policy_obs`)."""
-    out = dict(cobs, teacher_present=jnp.zeros_like(cobs["teacher_present"]))
-    if "feedback_index" in cobs:
-        out["feedback_index"] = language.target_sentence_index(cobs["target"])
-    return out
-
-
-def stop_blind_loss(s: PPOSetup, params, mb, eparams):
-    """The Stop head's lesson replayed without the teacher (``stop_blind_coef``): the network is
-    run again over the minibatch's sequences with the teacher taken out of its input
-    (:func:`blind_obs`) from the rollout's GRU state, and the head's binary cross-entropy on the
-    same "Stop would succeed now" labels is averaged over all steps, counting only the steps that
-    had a teacher (the others were seen without one already). Whether Stop succeeds does not
-    depend on the teacher, so the label holds; the loss is supervised, so replaying is sound."""
-    obs = policy_obs(blind_obs(mb["obs"]), eparams.embeddings, s.policy)
-    _, _, _, stop_logit = apply_policy_seq(params, s.policy, obs, mb["hidden0"], mb["reset"], with_stop=True)
-    y = mb["stop_ok"].astype(F32)
-    w = mb["obs"]["teacher_present"].astype(F32)
-    return -jnp.mean(w * (y * jax.nn.log_sigmoid(stop_logit) + (1 - y) * jax.nn.log_sigmoid(-stop_logit)))
+    return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
 
 def stop_head_loss(stop_logit, stop_ok):
