@@ -17,7 +17,8 @@ reference : ``tests/reference_env.py`` — the NumPy one-env-at-a-time step (ren
 map off   : the same jax scan with the Φ update replaced by the identity
             (``gtajax.uncertainty.update`` monkeypatched to return ``phi``: "phi_update_off") and
             additionally λ = ΣΦ − max Φ replaced by 0 ("map_off"); the map's share of the step is
-            ``1 − steps/s(on) / steps/s(off)`` (issue 4 wants < 20 %).
+            ``1 − t(off) / t(on)``, the median over rounds in which the three scans (Φ on, Φ update
+            off, map off) are called in turn (issue 4 wants < 20 %).
 hires     : the jax scan at 64 and 128 px for 4096 environments, on two kitchens (a bank of all
             ten at 128 px takes minutes to build, and steps/s hardly depends on the kitchen
             count: the step gathers from one kitchen's cache per env); full run only.
@@ -61,6 +62,7 @@ FULL = dict(
     steps_total=1 << 16,  # env steps per timed call: T = clip(steps_total / batch, 16, 256)
     map_off_batches=(4096,),
     map_off_variants=("phi_update_off", "map_off"),
+    map_off_rounds=6,  # alternated rounds of Φ on / Φ update off / map off
     hires=((64, 4096), (128, 4096)),  # (resolution, batch) of the high-resolution runs
     hires_kitchens=("kitchen_01", "kitchen_02"),
     gym_batches=(64, 1024),  # 4096 (16 K/s, below 1024's 27 K) dropped to keep the suite under 15 min
@@ -78,6 +80,7 @@ QUICK = dict(
     steps_total=32,
     map_off_batches=(8,),
     map_off_variants=("map_off",),
+    map_off_rounds=2,
     hires=(),  # no high-resolution runs in the smoke run
     hires_kitchens=(),
     gym_batches=(8,),
@@ -166,7 +169,10 @@ def _mesh(batch, devices):
     return jax.make_mesh((n,), ("d",), devices=jax.devices()[:n])
 
 
-def time_jax(env, batch, steps, repeats, seed=0, devices=1):
+def prepare_jax(env, batch, steps, seed=0, devices=1):
+    """Compile and warm up the jax scan: ``(call, row)``. ``call(r)`` makes the r-th timed call
+    (its states carried on from the last) and returns ``(seconds, episodes ended)``; ``row`` holds
+    what :func:`timed_row` completes with the times."""
     params = env.default_params()
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
@@ -181,24 +187,49 @@ def time_jax(env, batch, steps, repeats, seed=0, devices=1):
     states, acc, eps = fn(jax.random.PRNGKey(seed + 1), states, params)  # compile + warm-up
     jax.block_until_ready(acc)
     compile_s = time.perf_counter() - t0
-    times, episodes = [], 0
-    for r in range(repeats):
+    box = [states]
+
+    def call(r):
         t0 = time.perf_counter()
-        states, acc, eps = fn(jax.random.PRNGKey(seed + 2 + r), states, params)
+        states, acc, eps = fn(jax.random.PRNGKey(seed + 2 + r), box[0], params)
         jax.block_until_ready((states, acc))
-        times.append(time.perf_counter() - t0)
-        episodes += int(eps)
-    n = batch * steps
-    return {
-        "batch": batch,
-        "devices": 1 if mesh is None else mesh.size,
-        "scan_steps": steps,
-        "steps_per_s_median": n / statistics.median(times),
-        "steps_per_s_best": n / min(times),
-        "seconds_median": statistics.median(times),
-        "compile_and_first_call_s": compile_s,
-        "episodes_ended_per_call": episodes / repeats,
-    }
+        box[0] = states
+        return time.perf_counter() - t0, int(eps)
+
+    return call, {"batch": batch, "devices": 1 if mesh is None else mesh.size, "scan_steps": steps,
+                  "compile_and_first_call_s": compile_s}
+
+
+def timed_row(row: dict, times, episodes) -> dict:
+    """A :func:`prepare_jax` row with its calls' times: steps/s (median, best)."""
+    n = row["batch"] * row["scan_steps"]
+    return dict(row, steps_per_s_median=n / statistics.median(times), steps_per_s_best=n / min(times),
+                seconds_median=statistics.median(times), episodes_ended_per_call=sum(episodes) / len(times))
+
+
+def time_jax(env, batch, steps, repeats, seed=0, devices=1):
+    """The jax scan's steps/s at ``batch`` envs: the median and best of ``repeats`` calls."""
+    call, row = prepare_jax(env, batch, steps, seed, devices)
+    times, episodes = zip(*(call(r) for r in range(repeats)))
+    return timed_row(row, times, episodes)
+
+
+def time_alternated(calls: dict, rounds: int) -> dict:
+    """Prepared scans called in turn, one call each per round (A B C, A B C, …), so that a host
+    whose speed drifts over minutes slows each alike: ``{name: (times, episodes)}``."""
+    out = {k: ([], []) for k in calls}
+    for r in range(rounds):
+        for k, call in calls.items():
+            t, e = call(r)
+            out[k][0].append(t)
+            out[k][1].append(e)
+    return out
+
+
+def map_share(on_times, off_times) -> float:
+    """The map's share of the step from alternated calls: the median over rounds of
+    ``1 − t(off) / t(on)`` (each round's two calls ran back to back)."""
+    return statistics.median(1.0 - off / on for on, off in zip(on_times, off_times))
 
 
 def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -> dict:
@@ -406,16 +437,28 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
             result["jax_1dev"].append(r)
             print(_row("jax scan (Φ on), 1 dev", r), flush=True)
 
+    # The map's share: the scans with and without it compiled first, then called in turn for
+    # map_off_rounds rounds. Timed minutes apart, as the rows above are, the host's drift alone
+    # moved the share from -29 % to +25 % between runs (issue 25's notes, 2026-12-25).
     off_rows = []
     for b in cfg["map_off_batches"]:
-        on = next(r for r in jax_rows if r["batch"] == b)
+        steps = _scan_len(cfg, b)
+        prepared = {"on": prepare_jax(env, b, steps, devices=nd)}
         for variant in cfg["map_off_variants"]:
-            with _MapOff(variant == "map_off"):
-                r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=nd)
+            with _MapOff(variant == "map_off"):  # traced and compiled inside: the patch is baked in
+                prepared[variant] = prepare_jax(env, b, steps, devices=nd)
+        times = time_alternated({k: call for k, (call, _) in prepared.items()}, cfg["map_off_rounds"])
+        on = timed_row(prepared["on"][1], *times["on"])
+        for variant in cfg["map_off_variants"]:
+            r = timed_row(prepared[variant][1], *times[variant])
             r["variant"] = variant
-            r["map_share_of_step"] = 1.0 - on["steps_per_s_median"] / r["steps_per_s_median"]
+            r["rounds"] = cfg["map_off_rounds"]
+            r["on_steps_per_s_median"] = on["steps_per_s_median"]
+            r["map_share_of_step"] = map_share(times["on"][0], times[variant][0])
+            r["map_share_rounds"] = [1.0 - off / t_on for t_on, off in zip(times["on"][0], times[variant][0])]
             off_rows.append(r)
-            print(_row(f"jax scan ({variant})", r) + f"   map share {100 * r['map_share_of_step']:+.1f} %", flush=True)
+            print(_row(f"jax scan ({variant})", r) + f"   map share {100 * r['map_share_of_step']:+.1f} % "
+                  f"(median of {r['rounds']} alternated rounds; Φ on {on['steps_per_s_median']:,.0f}/s)", flush=True)
     result["map_off"] = off_rows
 
     result["hires"] = []

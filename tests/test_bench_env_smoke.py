@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -43,6 +44,8 @@ def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
     assert {row["variant"] for row in r["map_off"]} <= {"phi_update_off", "map_off"}
     for row in r["map_off"]:
         assert math.isfinite(row["map_share_of_step"]) and row["map_share_of_step"] < 1
+        assert row["rounds"] == cfg["map_off_rounds"] == len(row["map_share_rounds"])
+        assert math.isclose(row["map_share_of_step"], statistics.median(row["map_share_rounds"]))
     assert [(row["resolution"], row["batch"]) for row in r["hires"]] == [tuple(h) for h in cfg["hires"]]
     for row in r["gym"]:  # measured, or skipped with a reason when the adapter is absent
         assert "skipped" in row or _positive(row["steps_per_s_median"])
@@ -59,3 +62,21 @@ def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
     assert r["obs_bytes_per_step"] == cfg["resolution"] ** 2 * 4 + 4 + 1 + 4
     printed = capsys.readouterr().out
     assert "steps/s" in printed and "speed-up" in printed
+
+
+def test_map_share_alternates_and_pairs_the_rounds():
+    """The map's share comes from calls made in turn (on, off, on, off, ...), each round's pair
+    compared: a host that slows down midway slows both alike, and the share stays put."""
+    bench = _load_bench()
+    order, clock = [], iter([1.0, 0.8, 2.0, 1.6, 4.0, 3.2])  # the host halves its speed each round
+
+    def fake(name):
+        def call(r):
+            order.append((name, r))
+            return next(clock), 1
+        return call
+
+    out = bench.time_alternated({"on": fake("on"), "off": fake("off")}, 3)
+    assert order == [("on", 0), ("off", 0), ("on", 1), ("off", 1), ("on", 2), ("off", 2)]
+    assert out["on"] == ([1.0, 2.0, 4.0], [1, 1, 1]) and out["off"][0] == [0.8, 1.6, 3.2]
+    assert math.isclose(bench.map_share(out["on"][0], out["off"][0]), 0.2)
