@@ -57,15 +57,6 @@ def test_lecun_and_he_scale():
     assert abs(h.std() - np.sqrt(2 / 400)) < 0.05 * np.sqrt(2 / 400)
 
 
-def test_layer_norm_vs_numpy():
-    x = RNG.normal(size=(3, 7)).astype(np.float32)
-    p = {"scale": jnp.asarray(RNG.normal(size=7), jnp.float32),
-         "bias": jnp.asarray(RNG.normal(size=7), jnp.float32)}
-    ref = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-5)
-    ref = ref * np.asarray(p["scale"]) + np.asarray(p["bias"])
-    np.testing.assert_allclose(layers.layer_norm_apply(p, jnp.asarray(x)), ref, atol=1e-5)
-
-
 def test_space_to_depth_order():
     x = np.arange(2 * 4 * 4 * 3).reshape(2, 4, 4, 3)
     y = np.asarray(layers.space_to_depth(jnp.asarray(x), 2))

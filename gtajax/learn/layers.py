@@ -1,4 +1,4 @@
-"""Plain-JAX layers: initialisers, dense, patch-matmul convolution, layer norm.
+"""Plain-JAX layers: initialisers, dense, patch-matmul convolution.
 
 Parameters are dicts of float32 arrays; every ``*_apply`` is a pure function.
 
@@ -105,15 +105,3 @@ def patch_conv_init(key, k: int, c_in: int, c_out: int, gain: float = math.sqrt(
 def patch_conv_apply(p, x, k: int):
     """k x k convolution with stride k, VALID padding: ``[B,H,W,C] -> [B,H/k,W/k,C_out]``."""
     return space_to_depth(x, k) @ p["w"] + p["b"]
-
-
-# ----------------------------------------------------------------------------- layer norm
-def layer_norm_init(n: int):
-    return {"scale": jnp.ones((n,), F32), "bias": jnp.zeros((n,), F32)}
-
-
-def layer_norm_apply(p, x, eps: float = 1e-5):
-    """Layer norm over the last axis (biased variance, as torch.nn.LayerNorm)."""
-    mean = jnp.mean(x, axis=-1, keepdims=True)
-    var = jnp.mean(jnp.square(x - mean), axis=-1, keepdims=True)
-    return (x - mean) * jax.lax.rsqrt(var + eps) * p["scale"] + p["bias"]

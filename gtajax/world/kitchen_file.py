@@ -594,8 +594,3 @@ def load_kitchen_file(path: str | Path) -> KitchenSpec:
     except ValueError as e:  # duplicate keys
         raise KitchenError(f"kitchen file {p}: malformed JSON: {e}") from None
     return parse_kitchen(raw, str(p))
-
-
-def load_builtin_kitchen(name: str) -> KitchenSpec:
-    """Parse a built-in kitchen by name."""
-    return load_kitchen_file(builtin_kitchen_path(name))
