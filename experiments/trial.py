@@ -10,9 +10,9 @@ How issue 22's trials were run (``experiments/results/trials.md``), as one comma
 3. ``python -m gtajax.evaluate run=<folder>/<name> episodes=<n> splits=<splits> teacher=<teacher>``
    evaluates it there (reused when its report already matches);
 4. the report, without its per-episode records, and the learning curve are archived as
-   ``<results>/<name>-eval.json`` and ``<results>/<name>.jsonl``, and one row is appended to
-   ``<results>/index.jsonl``: the two commands, the commit, the training's wall time and peak
-   memory, and the success rates.
+   ``<results>/<name>-eval.json`` and ``<results>/<name>.jsonl``, and the trial's row of
+   ``<results>/index.jsonl`` (one per name) is written: the two commands, the commit, the
+   training's wall time and peak memory, and the success rates.
 
 Run folders and worktrees are not committed (``experiments/trials/`` is ignored); the archive is.
 Long trials belong in the background, where a stop is resumed by the same command::
@@ -158,8 +158,19 @@ def archive(a: dict, rep: dict, run: str) -> tuple[str, str]:
     return rep_path, curve
 
 
+def read_index(path: str) -> list[dict]:
+    """The rows of ``index.jsonl`` (none when it does not exist)."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        try:
+            return [json.loads(line) for line in f if line.strip()]
+        except ValueError:
+            raise UserError(f"{path} is not a trial index (a line is not JSON); mend or move it") from None
+
+
 def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
-    """The trial of the module docstring; returns the row appended to ``index.jsonl``."""
+    """The trial of the module docstring; returns its row of ``index.jsonl``."""
     if not re.fullmatch(r"[A-Za-z0-9._-]+", a["name"]):
         raise UserError(f"name={a['name']!r}: give the trial a name of letters, digits, '.', '_' and '-'")
     if a["episodes"] <= 0:
@@ -204,8 +215,13 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
     row.update(date=f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
                report=rep_path, curve=curve, results=summary(rep))
     index = os.path.join(a["results"], "index.jsonl")
-    with open(index, "a") as f:
-        f.write(json.dumps(row) + "\n")
+    rows = read_index(index)
+    prev = next((r for r in rows if r.get("name") == a["name"]), None)
+    if row["train_wall_s"] is None and prev and prev.get("commit") == row["commit"]:
+        for k in ("train_wall_s", "train_peak_rss_mb", "resumed"):  # the training's figures, kept
+            row[k] = prev.get(k)
+    rows = [r for r in rows if r.get("name") != a["name"]] + [row]  # one row per trial
+    atomic_write(index, lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows)), binary=False)
     for split, by in row["results"].items():
         cells = ", ".join(f"teacher {k} SR {100 * v['sr']:.1f} % (SPL {100 * v['spl']:.1f})" for k, v in by.items())
         print(f"{a['name']} {split}: {cells}")

@@ -99,14 +99,18 @@ def test_a_trial_trains_and_evaluates_at_its_commit_and_is_archived(repo, tmp_pa
     assert row["train_wall_s"] >= 0 and row["train_peak_rss_mb"] > 0
     assert "T1 both_seen: teacher present SR 70.0 % (SPL 35.0), teacher absent SR 30.0 %" in capsys.readouterr().out
 
-    # the same command again: nothing is retrained or re-evaluated; another row names the same numbers
+    # the same command again: nothing is retrained or re-evaluated; the trial keeps one row, and
+    # its training's figures
     fake2 = FakeCommands()
     row2 = trial.run_trial(_args(tmp_path), runner=fake2, repo=str(r))
-    assert fake2.calls == [] and row2["results"] == row["results"] and row2["train_wall_s"] is None
-    # ... but other evaluation settings evaluate again
+    assert fake2.calls == [] and row2["results"] == row["results"] and row2["train_wall_s"] == row["train_wall_s"]
+    # ... but other evaluation settings evaluate again; another trial gets a row of its own
     fake3 = FakeCommands()
     trial.run_trial(_args(tmp_path, episodes=9), runner=fake3, repo=str(r))
     assert [c[0][2] for c in fake3.calls] == ["gtajax.evaluate"]
+    trial.run_trial(_args(tmp_path, name="T2"), runner=FakeCommands(), repo=str(r))
+    names = [json.loads(x)["name"] for x in (tmp_path / "results" / "index.jsonl").read_text().splitlines()]
+    assert names == ["T1", "T2"]
 
 
 def test_a_stopped_trial_resumes_and_mistakes_get_one_line(repo, tmp_path):
