@@ -438,8 +438,8 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
             print(_row("jax scan (Φ on), 1 dev", r), flush=True)
 
     # The map's share: the scans with and without it compiled first, then called in turn for
-    # map_off_rounds rounds. Timed minutes apart, as the rows above are, the host's drift alone
-    # moved the share from -29 % to +25 % between runs (issue 25's notes, 2026-12-25).
+    # map_off_rounds rounds. Timed minutes apart, as the rows above are, on a host whose speed
+    # drifts, the share read -29 % in one run and +25 % in another (issue 25's notes, 2026-12-25).
     off_rows = []
     for b in cfg["map_off_batches"]:
         steps = _scan_len(cfg, b)
