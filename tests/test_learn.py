@@ -647,3 +647,75 @@ def test_stop_head_loss_against_numpy():
     p = 1 / (1 + np.exp(-x.astype(np.float64)))
     ref = -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
     np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))), ref, rtol=1e-5)
+
+
+def _blind_setup(coef: float):
+    """A PPOSetup for :func:`gtajax.learn.ppo.loss` alone (no env: the loss never reads it)."""
+    from gtajax.learn.ppo import PPOSetup
+
+    return PPOSetup(env=None, policy=dataclasses.replace(TINY, stop_head=True), loss=PPOLossConfig(),
+                    schedule=None, num_envs=3, local_envs=3, num_steps=4, num_minibatches=1, update_epochs=1,
+                    gamma=0.99, gae_lambda=0.95, norm_adv=False, max_grad_norm=0.5, adam_eps=1e-5,
+                    stop_aux_coef=0.5, blind_pg_coef=coef)
+
+
+def test_blind_policy_loss_is_ppo_for_the_policy_without_the_teacher():
+    """``blind_pg_coef``: the loss gains ``coef`` x PPO's clipped policy loss of the network run
+    with the teacher taken out of its input, on the teacher-present steps that were not Asks,
+    the ratio taken against the policy that acted — written out step by step from
+    :func:`apply_policy` on hand-made teacher-absent inputs (no mask, binary -1, the target
+    sentence) and NumPy; without such steps it adds nothing; its gradient reaches the policy head
+    and what feeds it, not the value or Stop heads."""
+    from types import SimpleNamespace
+
+    from gtajax.env import language
+    from gtajax.learn.ppo import loss
+
+    cfg = dataclasses.replace(TINY, stop_head=True)
+    params = _tiny_params(cfg)
+    t_len, b = 4, 3
+    r = np.random.default_rng(5)
+    emb = jnp.asarray(r.normal(size=(language.NUM_SENTENCES, cfg.embedding_dim)), jnp.float32)
+    target = jnp.asarray(r.integers(0, NUM_CATEGORIES, size=(t_len, b)), jnp.int32)
+    present = jnp.asarray([[1, 0, 1]] * t_len, bool)
+    actions = jnp.asarray([[0, 1, 6], [2, 6, 0], [6, 3, 4], [1, 0, 2]], jnp.int32)
+    cobs = {"pixels": _packed(r, (t_len, b), cfg.image_size), "target": target, "teacher_present": present,
+            "prev_action": jnp.asarray(r.choice([0, 6], size=(t_len, b)), jnp.int32),
+            "feedback_index": jnp.asarray(r.integers(0, language.NUM_SENTENCES, size=(t_len, b)), jnp.int32)}
+    mb = {"obs": cobs, "reset": jnp.zeros((t_len, b)).at[0].set(1.0).at[2, 1].set(1.0),
+          "hidden0": initial_hidden(cfg, b), "actions": actions,
+          "old_log_probs": jnp.asarray(np.log(r.uniform(0.05, 0.4, size=(t_len, b))), jnp.float32),
+          "old_values": jnp.zeros((t_len, b)),
+          "advantages": jnp.asarray(r.normal(size=(t_len, b)), jnp.float32),
+          "returns": jnp.asarray(r.normal(size=(t_len, b)), jnp.float32),
+          "stop_ok": jnp.asarray(r.uniform(size=(t_len, b)) < 0.4)}
+    ep = SimpleNamespace(embeddings=emb)
+    f = jax.jit(lambda p, m, c: loss(_blind_setup(c), p, m, ep)[0], static_argnums=2)
+    plain, with_blind = float(f(params, mb, 0.0)), float(f(params, mb, 0.7))
+
+    rows = emb[language.target_sentence_index(jnp.arange(NUM_CATEGORIES))]
+    h, logp = initial_hidden(cfg, b), []
+    for t in range(t_len):
+        obs = {"pixels": cobs["pixels"][t], "target_index": target[t], "target_rows": rows,
+               "teacher_present": jnp.zeros((b,)), "prev_action": cobs["prev_action"][t],
+               "mask_gate": jnp.zeros((b,), bool), "feedback_scalar": jnp.full((b,), -1.0),
+               "feedback_embedding": emb[language.target_sentence_index(target[t])]}
+        lg, _, h = apply_policy(params, cfg, obs, h, mb["reset"][t])
+        lg = np.asarray(lg, np.float64)
+        lse = np.log(np.exp(lg - lg.max(1, keepdims=True)).sum(1)) + lg.max(1)
+        logp.append(lg[np.arange(b), np.asarray(actions[t])] - lse)
+    ratio = np.exp(np.stack(logp) - np.asarray(mb["old_log_probs"], np.float64))
+    adv = np.asarray(mb["advantages"], np.float64)
+    obj = np.minimum(ratio * adv, np.clip(ratio, 0.9, 1.1) * adv)
+    w = np.asarray(present) & (np.asarray(actions) != 6)
+    assert w.sum() == 6  # two of the eight teacher-present steps were Asks
+    np.testing.assert_allclose(with_blind - plain, -0.7 * obj[w].mean(), rtol=2e-4, atol=1e-6)
+    assert abs(with_blind - plain) > 1e-3
+
+    absent = dict(mb, obs=dict(cobs, teacher_present=jnp.zeros_like(present)))
+    assert float(f(params, absent, 0.7)) == float(f(params, absent, 0.0))
+
+    g = jax.jit(jax.grad(lambda p: loss(_blind_setup(1.0), p, mb, ep)[0] - loss(_blind_setup(0.0), p, mb, ep)[0]))(params)
+    norms = {k: sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(v)) for k, v in g.items()}
+    assert norms["v"] == 0 and norms["stop"] == 0 and norms["perception"] == 0
+    assert norms["pi"] > 0 and norms["gru"] > 0 and norms["backbone"] > 0 and norms["encoder"] > 0

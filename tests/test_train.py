@@ -139,6 +139,7 @@ def test_help_lists_every_key(capsys):
     (["resolution=20"], ["20"]),
     (["perception=false"], ["perception", "removed", "frozen"]),
     (["encoder=[8,16]"], ["encoder", "removed"]),
+    (["blind_pg_coef=-1"], ["blind_pg_coef", "-1"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 
 from gtajax import metrics as metrics_lib
+from gtajax.env import language
+from gtajax.env.core import ASK
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_update, clip_by_global_norm
 from gtajax.learn.agent import act, compact_obs, policy_obs
@@ -171,6 +173,7 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
+    blind_pg_coef: float = 0.0  # 0 unless the curriculum has a teacher (learn/trainer.py)
 
     @property
     def feedback(self) -> str:
@@ -241,11 +244,45 @@ def loss(s: PPOSetup, params, mb, eparams):
     obs = policy_obs(mb["obs"], eparams.embeddings, pcfg)
     if not pcfg.stop_head:
         logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
-        return ppo_loss_from_outputs(logits, values, mb, s.loss)
-    logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
-    total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-    bce = stop_head_loss(stop_logit, mb["stop_ok"])
-    return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
+        total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
+    else:
+        logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
+        total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
+        bce = stop_head_loss(stop_logit, mb["stop_ok"])
+        total, aux = total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
+    if s.blind_pg_coef > 0:
+        blind = blind_policy_loss(s, params, mb, eparams)
+        total, aux = total + s.blind_pg_coef * blind, dict(aux, blind_pg_loss=blind)
+    return total, aux
+
+
+def blind_obs(cobs: dict) -> dict:
+    """Compact obs as they would read without a teacher: the same frames, targets and actions,
+    the teacher flag off, so the derived answers are the teacher-absent ones (no mask, binary
+    -1, the language target sentence; learn/agent.py :func:`policy_obs`)."""
+    out = dict(cobs, teacher_present=jnp.zeros_like(cobs["teacher_present"]))
+    if "feedback_index" in cobs:
+        out["feedback_index"] = language.target_sentence_index(cobs["target"])
+    return out
+
+
+def blind_policy_loss(s: PPOSetup, params, mb, eparams):
+    """PPO's clipped policy loss for the teacher-absent policy on the teacher-present steps
+    (``blind_pg_coef``): the network is run again over the minibatch's sequences with the teacher
+    taken out of its input (:func:`blind_obs`), and each step's action is scored with the ratio
+    ``pi_blind(a) / pi_old(a)`` against the policy that took it (the importance weight of
+    off-policy data) and the step's advantage. Only steps that had a teacher and whose action was
+    not Ask count (an Ask's advantage is the teacher's answer, which the teacher-absent agent never
+    gets); the teacher-absent steps are PPO's own already."""
+    obs = policy_obs(blind_obs(mb["obs"]), eparams.embeddings, s.policy)
+    logits, _, _ = apply_policy_seq(params, s.policy, obs, mb["hidden0"], mb["reset"])
+    w = (mb["obs"]["teacher_present"] & (mb["actions"] != ASK)).astype(F32)
+    logp = dist.log_prob(logits, mb["actions"])
+    ratio = jnp.exp(logp - mb["old_log_probs"])
+    adv = jnp.asarray(mb["advantages"], F32)
+    eps = s.loss.clip_eps
+    obj = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - eps, 1.0 + eps) * adv)
+    return -jnp.sum(w * obj) / jnp.maximum(jnp.sum(w), 1.0)
 
 
 def stop_head_loss(stop_logit, stop_ok):
