@@ -660,9 +660,9 @@ def _blind_setup(coef: float):
 
 
 def test_blind_policy_loss_is_ppo_for_the_policy_without_the_teacher():
-    """``blind_pg_coef``: the loss gains ``coef`` x PPO's clipped policy loss of the network run
+    """``blind_pg_coef``: the loss gains ``coef`` x the policy-gradient loss of the network run
     with the teacher taken out of its input, on the teacher-present steps that were not Asks,
-    the ratio taken against the policy that acted — written out step by step from
+    each weighted by min(1, its ratio to the policy that acted) — written out step by step from
     :func:`apply_policy` on hand-made teacher-absent inputs (no mask, binary -1, the target
     sentence) and NumPy; without such steps it adds nothing; its gradient reaches the policy head
     and what feeds it, not the value or Stop heads."""
@@ -704,9 +704,10 @@ def test_blind_policy_loss_is_ppo_for_the_policy_without_the_teacher():
         lg = np.asarray(lg, np.float64)
         lse = np.log(np.exp(lg - lg.max(1, keepdims=True)).sum(1)) + lg.max(1)
         logp.append(lg[np.arange(b), np.asarray(actions[t])] - lse)
-    ratio = np.exp(np.stack(logp) - np.asarray(mb["old_log_probs"], np.float64))
-    adv = np.asarray(mb["advantages"], np.float64)
-    obj = np.minimum(ratio * adv, np.clip(ratio, 0.9, 1.1) * adv)
+    logp = np.stack(logp)
+    rho = np.minimum(1.0, np.exp(logp - np.asarray(mb["old_log_probs"], np.float64)))
+    assert 0 < (rho < 1).sum() < rho.size  # the truncation mattered somewhere, not everywhere
+    obj = rho * np.asarray(mb["advantages"], np.float64) * logp
     w = np.asarray(present) & (np.asarray(actions) != 6)
     assert w.sum() == 6  # two of the eight teacher-present steps were Asks
     np.testing.assert_allclose(with_blind - plain, -0.7 * obj[w].mean(), rtol=2e-4, atol=1e-6)

@@ -80,7 +80,7 @@ class TrainConfig:
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
     blind_pg_coef: float = option(0.0, "weight of PPO's policy loss for the teacher-absent policy on the teacher-present "
-                                   "steps, replayed with the teacher taken out of the input (importance-weighted; Asks "
+                                   "steps, replayed with the teacher taken out of the input (truncated importance weights; Asks "
                                    "left out; 0 = off; curricula with a teacher only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")

@@ -269,20 +269,21 @@ def blind_obs(cobs: dict) -> dict:
 def blind_policy_loss(s: PPOSetup, params, mb, eparams):
     """PPO's clipped policy loss for the teacher-absent policy on the teacher-present steps
     (``blind_pg_coef``): the network is run again over the minibatch's sequences with the teacher
-    taken out of its input (:func:`blind_obs`), and each step's action is scored with the ratio
-    ``pi_blind(a) / pi_old(a)`` against the policy that took it (the importance weight of
-    off-policy data) and the step's advantage. Only steps that had a teacher and whose action was
+    taken out of its input (:func:`blind_obs`), and each step's action's log-probability is
+    weighted by its advantage and the truncated importance weight ``min(1, pi_blind(a) /
+    pi_old(a))`` against the policy that took it (off-policy data, as V-trace weighs it). Only steps that had a teacher and whose action was
     not Ask count (an Ask's advantage is the teacher's answer, which the teacher-absent agent never
     gets); the teacher-absent steps are PPO's own already."""
     obs = policy_obs(blind_obs(mb["obs"]), eparams.embeddings, s.policy)
     logits, _, _ = apply_policy_seq(params, s.policy, obs, mb["hidden0"], mb["reset"])
     w = (mb["obs"]["teacher_present"] & (mb["actions"] != ASK)).astype(F32)
     logp = dist.log_prob(logits, mb["actions"])
-    ratio = jnp.exp(logp - mb["old_log_probs"])
+    # the truncated importance weight of V-trace's policy gradient (Espeholt et al. 2018), not
+    # PPO's clipped ratio: the two policies read different inputs, so their ratios stray far from
+    # 1, and PPO's unbounded r*A for A < 0 sent trial BP2 (ratio-clipped) into 500-step episodes
+    rho = jax.lax.stop_gradient(jnp.minimum(1.0, jnp.exp(logp - mb["old_log_probs"])))
     adv = jnp.asarray(mb["advantages"], F32)
-    eps = s.loss.clip_eps
-    obj = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - eps, 1.0 + eps) * adv)
-    return -jnp.sum(w * obj) / jnp.maximum(jnp.sum(w), 1.0)
+    return -jnp.sum(w * rho * adv * logp) / jnp.maximum(jnp.sum(w), 1.0)
 
 
 def stop_head_loss(stop_logit, stop_ok):
