@@ -139,7 +139,6 @@ def test_help_lists_every_key(capsys):
     (["resolution=20"], ["20"]),
     (["perception=false"], ["perception", "removed", "frozen"]),
     (["encoder=[8,16]"], ["encoder", "removed"]),
-    (["blind_pg_coef=-1"], ["blind_pg_coef", "-1"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main
@@ -884,6 +883,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"curriculum": "semi75", "stop_blind_coef": 0.0}) == config_from_dict({"curriculum": "semi75"})
     with pytest.raises(UserError, match="stop_blind_coef=0.5.*SB2.*1ed0cc3"):
         config_from_dict({"curriculum": "semi75", "stop_blind_coef": 0.5})
+    assert config_from_dict({"blind_pg_coef": 0.0}) == config_from_dict({})
+    with pytest.raises(UserError, match="blind_pg_coef=0.5.*BP2 and BP2v.*9052293"):
+        config_from_dict({"curriculum": "semi75", "blind_pg_coef": 0.5})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

@@ -79,9 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    blind_pg_coef: float = option(0.0, "weight of PPO's policy loss for the teacher-absent policy on the teacher-present "
-                                   "steps, replayed with the teacher taken out of the input (truncated importance weights; Asks "
-                                   "left out; 0 = off; curricula with a teacher only)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -129,8 +126,6 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if cfg.blind_pg_coef < 0:
-        raise ConfigError(f"blind_pg_coef must be >= 0, got {cfg.blind_pg_coef}")
     if any(int(x) <= 0 for x in cfg.backbone):
         raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
 
@@ -171,6 +166,9 @@ REMOVED_LEVERS = {
     "stop_blind_coef": (0.0, "replaying the Stop head's lesson without the teacher (stop_blind_coef=0.5) lost "
                              "issue 22's trial SB2: +1.0 point without the teacher, -4.2 with it "
                              "(experiments/results/trials.md)", "1ed0cc3"),
+    "blind_pg_coef": (0.0, "a policy gradient for the teacher-absent policy on the teacher-present steps "
+                           "(blind_pg_coef > 0) lost issue 22's trials BP2 and BP2v: both collapsed within 2.6M steps "
+                           "(experiments/results/trials.md)", "9052293"),
 }
 
 

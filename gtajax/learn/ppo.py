@@ -22,8 +22,6 @@ import jax
 import jax.numpy as jnp
 
 from gtajax import metrics as metrics_lib
-from gtajax.env import language
-from gtajax.env.core import ASK
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_update, clip_by_global_norm
 from gtajax.learn.agent import act, compact_obs, policy_obs
@@ -173,7 +171,6 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
-    blind_pg_coef: float = 0.0  # 0 unless the curriculum has a teacher (learn/trainer.py)
 
     @property
     def feedback(self) -> str:
@@ -244,46 +241,11 @@ def loss(s: PPOSetup, params, mb, eparams):
     obs = policy_obs(mb["obs"], eparams.embeddings, pcfg)
     if not pcfg.stop_head:
         logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
-        total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-    else:
-        logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
-        total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-        bce = stop_head_loss(stop_logit, mb["stop_ok"])
-        total, aux = total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
-    if s.blind_pg_coef > 0:
-        blind = blind_policy_loss(s, params, mb, eparams)
-        total, aux = total + s.blind_pg_coef * blind, dict(aux, blind_pg_loss=blind)
-    return total, aux
-
-
-def blind_obs(cobs: dict) -> dict:
-    """Compact obs as they would read without a teacher: the same frames, targets and actions,
-    the teacher flag off, so the derived answers are the teacher-absent ones (no mask, binary
-    -1, the language target sentence; learn/agent.py :func:`policy_obs`)."""
-    out = dict(cobs, teacher_present=jnp.zeros_like(cobs["teacher_present"]))
-    if "feedback_index" in cobs:
-        out["feedback_index"] = language.target_sentence_index(cobs["target"])
-    return out
-
-
-def blind_policy_loss(s: PPOSetup, params, mb, eparams):
-    """PPO's clipped policy loss for the teacher-absent policy on the teacher-present steps
-    (``blind_pg_coef``): the network is run again over the minibatch's sequences with the teacher
-    taken out of its input (:func:`blind_obs`), and each step's action's log-probability is
-    weighted by its advantage and the truncated importance weight ``min(1, pi_blind(a) /
-    pi_old(a))`` against the policy that took it (off-policy data, as V-trace weighs it). Only steps that had a teacher and whose action was
-    not Ask count (an Ask's advantage is the teacher's answer, which the teacher-absent agent never
-    gets); the teacher-absent steps are PPO's own already."""
-    obs = policy_obs(blind_obs(mb["obs"]), eparams.embeddings, s.policy)
-    logits, _, _ = apply_policy_seq(params, s.policy, obs, mb["hidden0"], mb["reset"])
-    w = (mb["obs"]["teacher_present"] & (mb["actions"] != ASK)).astype(F32)
-    logp = dist.log_prob(logits, mb["actions"])
-    # the truncated importance weight of V-trace's policy gradient (Espeholt et al. 2018), not
-    # PPO's clipped ratio: the two policies read different inputs, so their ratios stray far from
-    # 1, and PPO's unbounded r*A for A < 0 sent trial BP2 (ratio-clipped) into 500-step episodes
-    rho = jax.lax.stop_gradient(jnp.minimum(1.0, jnp.exp(logp - mb["old_log_probs"])))
-    adv = jnp.asarray(mb["advantages"], F32)
-    return -jnp.sum(w * rho * adv * logp) / jnp.maximum(jnp.sum(w), 1.0)
+        return ppo_loss_from_outputs(logits, values, mb, s.loss)
+    logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
+    total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
+    bce = stop_head_loss(stop_logit, mb["stop_ok"])
+    return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
 
 def stop_head_loss(stop_logit, stop_ok):

@@ -149,8 +149,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         schedule=linear_schedule(cfg.lr, opt_steps) if cfg.anneal_lr else (lambda k: jnp.asarray(cfg.lr, F32)),
         num_envs=B, local_envs=B // len(devices), num_steps=T, num_minibatches=M,
         update_epochs=cfg.update_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, norm_adv=cfg.norm_adv,
-        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef,
-        blind_pg_coef=cfg.blind_pg_coef if ecfg.teacher > 0 else 0.0)
+        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef)
 
     def init_fn(key, env_params):  # the global view: every env, then sharded by out_shardings
         k_params, k_env, k_run = jax.random.split(key, 3)

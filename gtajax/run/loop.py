@@ -247,8 +247,6 @@ class _Loop:
             row[k] = _json_float(m[k])
         if "stop_aux_loss" in m:  # the Stop head's BCE (stop_aux_coef > 0)
             row["stop_aux_loss"] = _json_float(m["stop_aux_loss"])
-        if "blind_pg_loss" in m:  # PPO for the teacher-absent policy on teacher-present steps (blind_pg_coef > 0)
-            row["blind_pg_loss"] = _json_float(m["blind_pg_loss"])
         row["reward_mean"] = _json_float(m["reward_sum"] / tr.steps_per_update)
         row["lambda_step_mean"] = _json_float(m["lambda_step_sum"] / tr.steps_per_update)
         row.update({k: _json_float(v) for k, v in summ.items()})
