@@ -112,7 +112,14 @@ def run_logged(cmd: list[str], cwd: str, log: str) -> int:
     with open(log, "a") as f:
         f.write(f"$ {shown(cmd)}   (in {cwd}, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M:%S} UTC)\n")
         f.flush()
-        return subprocess.run(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT).returncode
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT)
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            # Ctrl-C reached the child too: let it finish saving its checkpoint (subprocess.run
+            # would kill it a quarter of a second later, losing the updates since the last one)
+            proc.wait()
+            raise
 
 
 def finished(run: str) -> bool:
@@ -231,7 +238,12 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
 
 def main(argv=None) -> int:
     def body(a):
-        run_trial(a)
+        try:
+            run_trial(a)
+        except KeyboardInterrupt:
+            print(f"\ninterrupted (Ctrl-C): a training saves its checkpoint in {a['folder']}/{a['name']}; "
+                  "the same command resumes it", file=sys.stderr)
+            return 130
         return 0
 
     return run_cli(__doc__, TrialArgs, argv, body, name="experiments.trial")

@@ -144,3 +144,25 @@ def test_trial_command_line_errors():
     r = subprocess.run([sys.executable, "-m", "experiments.trial", "--help"], capture_output=True, text=True,
                        cwd=trial.REPO)
     assert r.returncode == 0 and "python -m experiments.trial" in r.stdout and "train_args" in r.stdout
+
+
+def test_ctrl_c_lets_the_training_finish_saving(tmp_path, monkeypatch):
+    """Ctrl-C reaches the training too, which then saves its checkpoint and exits: the trial waits
+    for it (subprocess.run would kill it a quarter of a second later) before stopping."""
+    import sys
+
+    marker = tmp_path / "saved"
+    child = [sys.executable, "-c", f"import time; time.sleep(0.5); open({str(marker)!r}, 'w').write('ok')"]
+    real_popen, waits = subprocess.Popen, []
+
+    class CtrlCOnce(real_popen):
+        def wait(self, timeout=None):
+            waits.append(timeout)
+            if len(waits) == 1:
+                raise KeyboardInterrupt  # as if Ctrl-C came while the trial waited
+            return super().wait(timeout)
+
+    monkeypatch.setattr(trial.subprocess, "Popen", CtrlCOnce)
+    with pytest.raises(KeyboardInterrupt):
+        trial.run_logged(child, str(tmp_path), str(tmp_path / "log"))
+    assert marker.read_text() == "ok" and len(waits) == 2
