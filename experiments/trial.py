@@ -201,6 +201,9 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
         t0 = time.perf_counter()
         rc = runner(cmd, tree, log)
         wall = time.perf_counter() - t0
+        if rc == 130:  # gtajax.train's exit after Ctrl-C (or SIGINT), its checkpoint saved
+            raise UserError(f"the training was interrupted and saved its checkpoint ({log}); the same command "
+                            "resumes it")
         if rc != 0:
             raise UserError(f"the training failed (exit {rc}); its last lines are in {log}; run the same command "
                             "again to resume it")

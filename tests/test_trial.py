@@ -44,8 +44,8 @@ def _report(episodes, sr_present=0.7, sr_absent=0.3):
 class FakeCommands:
     """Stands in for gtajax.train / gtajax.evaluate: records each call and writes their files."""
 
-    def __init__(self, fail_train_once=False):
-        self.calls, self.fail_train_once = [], fail_train_once
+    def __init__(self, fail_train_once=False, rc=1):
+        self.calls, self.fail_train_once, self.rc = [], fail_train_once, rc
 
     def __call__(self, cmd, cwd, log):
         self.calls.append((cmd, cwd))
@@ -59,7 +59,7 @@ class FakeCommands:
                 f.write(json.dumps({"update": 1, "sr": 0.1}) + "\n")
             if self.fail_train_once:
                 self.fail_train_once = False
-                return 1  # stopped before it finished
+                return self.rc  # stopped before it finished
             save_checkpoint(run, {}, {"format": FORMAT, "finished": True})
         else:
             with open(kv["out"], "w") as f:
@@ -121,6 +121,9 @@ def test_a_stopped_trial_resumes_and_mistakes_get_one_line(repo, tmp_path):
     row = trial.run_trial(_args(tmp_path), runner=fake, repo=str(r))
     assert [c[0][-1] for c in fake.calls] == ["lr=3e-4", "resume=true", "quiet=true"]
     assert row["resumed"] is True
+    # interrupted (gtajax.train's exit 130 after Ctrl-C): said so, and resumed the same way
+    with pytest.raises(UserError, match="interrupted and saved its checkpoint.*the same command resumes it"):
+        trial.run_trial(_args(tmp_path, name="T3"), runner=FakeCommands(fail_train_once=True, rc=130), repo=str(r))
 
     for bad, words in ((dict(name="a b"), "name='a b'"), (dict(name=""), "name=''"),
                        (dict(commit="no-such-ref"), "commit='no-such-ref' is not a commit"),
