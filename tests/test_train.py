@@ -139,6 +139,8 @@ def test_help_lists_every_key(capsys):
     (["resolution=20"], ["20"]),
     (["perception=false"], ["perception", "removed", "frozen"]),
     (["encoder=[8,16]"], ["encoder", "removed"]),
+    (["goal_aux_coef=-1"], ["goal_aux_coef", "-1"]),
+    (["goal_blind=true"], ["goal_blind", "goal_aux_coef"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main
