@@ -647,38 +647,3 @@ def test_stop_head_loss_against_numpy():
     p = 1 / (1 + np.exp(-x.astype(np.float64)))
     ref = -np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))
     np.testing.assert_allclose(float(stop_head_loss(jnp.asarray(x), jnp.asarray(y))), ref, rtol=1e-5)
-
-
-def test_goal_head_and_its_loss():
-    """``goal_aux_coef``: the goal head reads the backbone like the other heads and leaves every
-    other initial parameter as without it; its loss is half the squared error in units of 5 m
-    (NumPy), weighted and averaged over all steps."""
-    from gtajax.learn.policy import backbone
-    from gtajax.learn.ppo import GOAL_CLIP, goal_loss
-
-    cfg = dataclasses.replace(TINY, stop_head=True)
-    with_goal = dataclasses.replace(cfg, goal_head=True)
-    p0, p1 = _tiny_params(cfg), _tiny_params(with_goal)
-    assert set(p1) == set(p0) | {"goal"}
-    for a, b in zip(jax.tree_util.tree_leaves(p0), jax.tree_util.tree_leaves({k: p1[k] for k in p0})):
-        np.testing.assert_array_equal(a, b)
-    t_len, b = 3, 2
-    obs = _obs(with_goal, (t_len, b), seed=2)
-    resets = jnp.zeros((t_len, b)).at[0].set(1.0)
-    out = apply_policy_seq(p1, with_goal, obs, initial_hidden(with_goal, b), resets, with_goal=True)
-    plain = apply_policy_seq(p1, with_goal, obs, initial_hidden(with_goal, b), resets, with_stop=True)
-    for x, y in zip(out[:4], plain):
-        np.testing.assert_array_equal(x, y)
-    # the goal prediction from the same hidden states, by hand
-    h, hs = initial_hidden(with_goal, b), []
-    for t in range(t_len):
-        _, _, h = apply_policy(p1, with_goal, jax.tree.map(lambda x: x[t] if x.ndim and x.shape[0] == t_len else x, obs),
-                               h, resets[t])
-        hs.append(h)
-    z = np.asarray(backbone(p1, jnp.stack(hs)))
-    np.testing.assert_allclose(out[4], z @ np.asarray(p1["goal"]["w"])[:, 0] + float(p1["goal"]["b"][0]), atol=1e-5)
-
-    r = np.random.default_rng(0)
-    pred, d, w = r.normal(size=(4, 5)), r.uniform(0, GOAL_CLIP, (4, 5)), (r.uniform(size=(4, 5)) > 0.5) * 1.0
-    ref = 0.5 * np.mean(w * (pred - d / GOAL_CLIP) ** 2)
-    np.testing.assert_allclose(float(goal_loss(jnp.asarray(pred), jnp.asarray(d), jnp.asarray(w))), ref, rtol=1e-5)

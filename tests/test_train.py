@@ -139,8 +139,6 @@ def test_help_lists_every_key(capsys):
     (["resolution=20"], ["20"]),
     (["perception=false"], ["perception", "removed", "frozen"]),
     (["encoder=[8,16]"], ["encoder", "removed"]),
-    (["goal_aux_coef=-1"], ["goal_aux_coef", "-1"]),
-    (["goal_blind=true"], ["goal_blind", "goal_aux_coef"]),
 ])
 def test_bad_config_in_process(args, words, capsys, tmp_path):
     from gtajax.train import main
@@ -888,6 +886,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"blind_pg_coef": 0.0}) == config_from_dict({})
     with pytest.raises(UserError, match="blind_pg_coef=0.5.*BP2 and BP2v.*9052293"):
         config_from_dict({"curriculum": "semi75", "blind_pg_coef": 0.5})
+    assert config_from_dict({"goal_aux_coef": 0.0, "goal_blind": False}) == config_from_dict({})
+    with pytest.raises(UserError, match="goal_aux_coef=0.5.*GB2.*a4326c1"):
+        config_from_dict({"curriculum": "semi75", "goal_aux_coef": 0.5, "goal_blind": True})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

@@ -266,9 +266,6 @@ def _step_info(state: EnvState, success, near, invalid, cell, yaw, pitch, t, ter
         # what Stop would have given in the state this action was taken in (the policy's
         # auxiliary Stop-success target, learn/policy.py)
         "stop_would_succeed": state.target_visible & near,
-        # geodesic metres from the state this action was taken in to the nearest cell from which
-        # Stop can succeed (an auxiliary target, learn/ppo.py goal_aux_coef)
-        "goal_distance": b.goal_distance[state.cell, state.placement.slot[state.target], state.target],
         "target_slot_in_view": lam.target_in_view,
         "lambda_before": lam.before, "lambda_after": lam.after, "dlambda": lam.dlambda,
         "action_kind": lam.kind, "asked": asks.asked, "ask_consecutive": asks.consecutive,

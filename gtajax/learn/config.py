@@ -79,11 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    goal_aux_coef: float = option(0.0, "weight of an auxiliary regression teaching a head on the backbone the geodesic "
-                                   "distance to the nearest cell from which Stop succeeds (squared error, in units of 5 m, clipped there; 0 = off, "
-                                   "no head; needs stop_aux_coef > 0)")
-    goal_blind: bool = option(False, "also teach that head and the Stop head on the teacher-present steps replayed with the "
-                               "teacher taken out of the input (curricula with a teacher; needs goal_aux_coef > 0)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -131,10 +126,6 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.stop_gate and not cfg.stop_aux_coef > 0:
         raise ConfigError(f"stop_gate=true needs the Stop head, but stop_aux_coef={cfg.stop_aux_coef}: set "
                           "stop_aux_coef > 0 (default 0.5), or stop_gate=false for PPO's own Stop")
-    if cfg.goal_aux_coef < 0 or (cfg.goal_aux_coef > 0 and not cfg.stop_aux_coef > 0):
-        raise ConfigError(f"goal_aux_coef={cfg.goal_aux_coef}: must be >= 0, and > 0 needs stop_aux_coef > 0")
-    if cfg.goal_blind and not cfg.goal_aux_coef > 0:
-        raise ConfigError("goal_blind=true needs goal_aux_coef > 0")
     if any(int(x) <= 0 for x in cfg.backbone):
         raise ConfigError(f"backbone {list(cfg.backbone)}: every width must be positive")
 
@@ -178,6 +169,11 @@ REMOVED_LEVERS = {
     "blind_pg_coef": (0.0, "a policy gradient for the teacher-absent policy on the teacher-present steps "
                            "(blind_pg_coef > 0) lost issue 22's trials BP2 and BP2v: both collapsed within 2.6M steps "
                            "(experiments/results/trials.md)", "9052293"),
+    "goal_aux_coef": (0.0, "a head learning the geodesic distance to the goal (goal_aux_coef=0.5, with goal_blind) lost "
+                           "issue 22's trial GB2: -0.7 point without the teacher, -4.4 with it "
+                           "(experiments/results/trials.md)", "a4326c1"),
+    "goal_blind": (False, "teaching the goal-distance and Stop heads without the teacher (goal_blind=true) lost issue "
+                          "22's trial GB2 (experiments/results/trials.md)", "a4326c1"),
 }
 
 

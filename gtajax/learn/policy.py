@@ -104,9 +104,6 @@ class PolicyConfig:
     supervised loss when Stop would succeed."""
     stop_sharpness: float = 2.0
     """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
-    goal_head: bool = False
-    """An auxiliary head on the backbone predicting the geodesic distance to the nearest cell
-    from which Stop succeeds (trained by a regression beside PPO's loss, ``goal_aux_coef``)."""
 
     def __post_init__(self):
         if self.image_size % 8 or self.image_size <= 0:
@@ -176,8 +173,6 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
         params["stop"] = dense_init(next(keys), n, 1, gain=0.01)
         # a low prior: about 1 % of a random walk's states are ones where Stop succeeds
         params["stop"]["b"] = jnp.full((1,), -4.0, F32)
-    if cfg.goal_head:  # split off the last key: every other parameter as without the head
-        params["goal"] = dense_init(jax.random.fold_in(next(keys), 7), n, 1, gain=0.01)
     return params
 
 
@@ -315,8 +310,7 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     return logits, value, h
 
 
-def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_stop: bool = False,
-                     with_goal: bool = False):
+def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_stop: bool = False):
     """Sequences for the PPO update: ``obs_seq`` leaves ``[T, B, ...]``, ``hidden0 [B, H]``
     (the state before step 0), ``resets [T, B]``.
 
@@ -334,10 +328,7 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    z = backbone(params, hs)
-    logits, values, stop = _heads_from(params, z, cfg.stop_sharpness if cfg.stop_gate else False)
-    if with_goal:  # the auxiliary goal-distance prediction [T, B] too
-        return logits, values, h_last, stop, dense_apply(params["goal"], z)[..., 0]
+    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_sharpness if cfg.stop_gate else False)
     if with_stop:
         return logits, values, h_last, stop
     return logits, values, h_last

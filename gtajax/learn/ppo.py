@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 
 from gtajax import metrics as metrics_lib
-from gtajax.env import language
 from gtajax.learn import distributions as dist
 from gtajax.learn.adam import adam_update, clip_by_global_norm
 from gtajax.learn.agent import act, compact_obs, policy_obs
@@ -172,8 +171,6 @@ class PPOSetup:
     max_grad_norm: float
     adam_eps: float
     stop_aux_coef: float
-    goal_aux_coef: float = 0.0
-    goal_blind: bool = False  # False unless the curriculum has a teacher (learn/trainer.py)
 
     @property
     def feedback(self) -> str:
@@ -223,8 +220,6 @@ def rollout(s: PPOSetup, state: TrainState, eparams, key):
               "value": value, "reward": reward.astype(F32), "done": done, "uncertainty": info["uncertainty"]}
         if pcfg.stop_head:
             tr["stop_ok"] = info["stop_would_succeed"]
-        if pcfg.goal_head:
-            tr["goal_d"] = jnp.minimum(info["goal_distance"], GOAL_CLIP)
         return (env_state2, compact_obs(obs2, s.feedback), hidden_new, dm, acc), tr
 
     carry0 = (state.env_state, state.obs, state.hidden, state.reset, zero_sums())
@@ -247,47 +242,10 @@ def loss(s: PPOSetup, params, mb, eparams):
     if not pcfg.stop_head:
         logits, values, _ = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"])
         return ppo_loss_from_outputs(logits, values, mb, s.loss)
-    if not pcfg.goal_head:
-        logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
-        total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
-        bce = stop_head_loss(stop_logit, mb["stop_ok"])
-        return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
-    logits, values, _, stop_logit, goal = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"],
-                                                           with_goal=True)
+    logits, values, _, stop_logit = apply_policy_seq(params, pcfg, obs, mb["hidden0"], mb["reset"], with_stop=True)
     total, aux = ppo_loss_from_outputs(logits, values, mb, s.loss)
     bce = stop_head_loss(stop_logit, mb["stop_ok"])
-    g = goal_loss(goal, mb["goal_d"], jnp.ones_like(goal))
-    total, aux = total + s.stop_aux_coef * bce + s.goal_aux_coef * g, dict(aux, stop_aux_loss=bce, goal_aux_loss=g)
-    if s.goal_blind:
-        bobs = policy_obs(blind_obs(mb["obs"]), eparams.embeddings, pcfg)
-        _, _, _, bstop, bgoal = apply_policy_seq(params, pcfg, bobs, mb["hidden0"], mb["reset"], with_goal=True)
-        w = mb["obs"]["teacher_present"].astype(F32)
-        y = mb["stop_ok"].astype(F32)
-        bbce = -jnp.mean(w * (y * jax.nn.log_sigmoid(bstop) + (1 - y) * jax.nn.log_sigmoid(-bstop)))
-        bg = goal_loss(bgoal, mb["goal_d"], w)
-        total = total + s.stop_aux_coef * bbce + s.goal_aux_coef * bg
-        aux = dict(aux, goal_blind_loss=bg)
-    return total, aux
-
-
-GOAL_CLIP = 5.0  # metres: the goal-distance target is clipped here (and unreachable = GOAL_CLIP)
-
-
-def goal_loss(pred, dist, w):
-    """Half the squared error of the goal-distance prediction in units of ``GOAL_CLIP`` (so
-    ``[0, 1]``: beside the Stop head's cross-entropy, not over PPO's loss), weighted by ``w``,
-    averaged over all steps."""
-    return 0.5 * jnp.mean(w * jnp.square(pred - dist / GOAL_CLIP))
-
-
-def blind_obs(cobs: dict) -> dict:
-    """Compact obs as they would read without a teacher: the same frames, targets and actions,
-    the teacher flag off, so the derived answers are the teacher-absent ones (no mask, binary
-    -1, the language target sentence; learn/agent.py :func:`policy_obs`)."""
-    out = dict(cobs, teacher_present=jnp.zeros_like(cobs["teacher_present"]))
-    if "feedback_index" in cobs:
-        out["feedback_index"] = language.target_sentence_index(cobs["target"])
-    return out
+    return total + s.stop_aux_coef * bce, dict(aux, stop_aux_loss=bce)
 
 
 def stop_head_loss(stop_logit, stop_ok):
@@ -304,8 +262,6 @@ def learn(s: PPOSetup, state: TrainState, traj, eparams, key):
             "old_log_probs": traj["logp"], "old_values": traj["value"], "advantages": adv, "returns": ret}
     if s.policy.stop_head:
         data["stop_ok"] = traj["stop_ok"]
-    if s.policy.goal_head:
-        data["goal_d"] = traj["goal_d"]
     h0 = traj["hidden0"]
     grad_fn = jax.value_and_grad(lambda p, mb: loss(s, p, mb, eparams), has_aux=True)
     M = s.num_minibatches

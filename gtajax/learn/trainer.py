@@ -77,7 +77,6 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
             stop_sharpness=float(cfg.stop_sharpness),
-            goal_head=cfg.goal_aux_coef > 0,
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
@@ -150,8 +149,7 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
         schedule=linear_schedule(cfg.lr, opt_steps) if cfg.anneal_lr else (lambda k: jnp.asarray(cfg.lr, F32)),
         num_envs=B, local_envs=B // len(devices), num_steps=T, num_minibatches=M,
         update_epochs=cfg.update_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, norm_adv=cfg.norm_adv,
-        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef,
-        goal_aux_coef=cfg.goal_aux_coef, goal_blind=bool(cfg.goal_blind) and ecfg.teacher > 0)
+        max_grad_norm=cfg.max_grad_norm, adam_eps=cfg.adam_eps, stop_aux_coef=cfg.stop_aux_coef)
 
     def init_fn(key, env_params):  # the global view: every env, then sharded by out_shardings
         k_params, k_env, k_run = jax.random.split(key, 3)
@@ -171,8 +169,6 @@ def make_train(cfg: TrainConfig, devices=None) -> Trainer:
     traj_specs.update(last_value=P(AXIS), hidden0=P(AXIS), learn_key=P())
     if pcfg.stop_head:
         traj_specs["stop_ok"] = per_step
-    if pcfg.goal_head:
-        traj_specs["goal_d"] = per_step
 
     def smap(f, in_specs, out_specs):
         return jax.shard_map(functools.partial(f, setup), mesh=mesh, in_specs=in_specs, out_specs=out_specs,

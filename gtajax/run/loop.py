@@ -247,9 +247,6 @@ class _Loop:
             row[k] = _json_float(m[k])
         if "stop_aux_loss" in m:  # the Stop head's BCE (stop_aux_coef > 0)
             row["stop_aux_loss"] = _json_float(m["stop_aux_loss"])
-        for k in ("goal_aux_loss", "goal_blind_loss"):  # goal_aux_coef > 0, goal_blind
-            if k in m:
-                row[k] = _json_float(m[k])
         row["reward_mean"] = _json_float(m["reward_sum"] / tr.steps_per_update)
         row["lambda_step_mean"] = _json_float(m["lambda_step_sum"] / tr.steps_per_update)
         row.update({k: _json_float(v) for k, v in summ.items()})
