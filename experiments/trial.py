@@ -191,6 +191,19 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
 
     row = {"name": a["name"], "commit": sha[:12], "train": shown(train_command(a, run, False)),
            "evaluate": shown(eval_command(a, run, os.path.join(run, "eval.json")))}
+    # the run folder remembers what it is the trial of: the same name with another commit or
+    # other training keys is another trial, not this one resumed or reused
+    stamp = os.path.join(run, "trial.json")
+    want = {"commit": sha, "train": row["train"]}
+    if os.path.exists(stamp):
+        with open(stamp) as f:
+            have = json.load(f)
+        if have != want:
+            raise UserError(f"{run} holds trial {a['name']!r} of commit {have.get('commit', '?')[:12]} trained by "
+                            f"`{have.get('train')}`, not this one; give this trial another name or move that folder")
+    else:
+        os.makedirs(run, exist_ok=True)
+        write_json(stamp, want, indent=1)
     if finished(run):
         print("trained already", flush=True)
         row.update(train_wall_s=None, train_peak_rss_mb=None, resumed=None)

@@ -111,6 +111,10 @@ def test_a_trial_trains_and_evaluates_at_its_commit_and_is_archived(repo, tmp_pa
     trial.run_trial(_args(tmp_path, name="T2"), runner=FakeCommands(), repo=str(r))
     names = [json.loads(x)["name"] for x in (tmp_path / "results" / "index.jsonl").read_text().splitlines()]
     assert names == ["T1", "T2"]
+    # the same name with other training keys, or at another commit, is refused, not reused
+    for other in (dict(train_args="lr=1e-3"), dict(commit="HEAD")):
+        with pytest.raises(UserError, match="holds trial 'T1' of commit .* not this one"):
+            trial.run_trial(_args(tmp_path, **other), runner=FakeCommands(), repo=str(r))
 
 
 def test_a_stopped_trial_resumes_and_mistakes_get_one_line(repo, tmp_path):
