@@ -133,6 +133,19 @@ def test_summary_reads_the_startup_benchmark(tmp_path):
     assert s["gym_make_reset_s"] == 4.0 and s["startup_command"].endswith("curriculum=semi25")
 
 
+def test_headline_shows_the_map_share(tmp_path):
+    from benchmarks.run import headline
+
+    (tmp_path / "env.json").write_text(json.dumps({"map_off": [
+        {"batch": 4096, "variant": "phi_update_off", "map_share_of_step": 0.061},
+        {"batch": 4096, "variant": "map_off", "map_share_of_step": 0.074},
+        {"batch": 8, "variant": "map_off", "map_share_of_step": 0.5}]}))
+    assert "alternated rounds) | 6.1 % / 7.4 % | < 20 % |" in headline(tmp_path)
+    (tmp_path / "env.json").write_text(json.dumps({"map_off": [{"batch": 4096, "variant": "map_off",
+                                                                "map_share_of_step": 0.074}]}))
+    assert "| – % / 7.4 % |" in headline(tmp_path)
+
+
 def test_summary_from_benchmark_json(tmp_path):
     (tmp_path / "env.json").write_text(json.dumps({"resolution": 32, "feedback": "segmentation",
                                                    "speedup_vs_reference": {"best_jax_steps_per_s": 1000.0,
