@@ -17,7 +17,7 @@ How issue 22's trials were run (``experiments/results/trials.md``), as one comma
 Run folders and worktrees are not committed (``experiments/trials/`` is ignored); the archive is.
 Long trials belong in the background, where a stop is resumed by the same command::
 
-    python -m experiments.trial name=issue22-SB2 commit=1ed0cc3 curriculum=semi75 seed=2 train_args="stop_blind_coef=0.5"
+    python -m experiments.trial name=issue22-GB2 commit=a4326c1 curriculum=semi75 seed=2 train_args="goal_aux_coef=0.5 goal_blind=true"
     setsid nohup python -m experiments.trial name=... > /dev/null 2>&1 &     # the log: <folder>/<name>.log
 
 ``train_args`` are checked by the commit's own ``gtajax.train`` (a key may exist only there).
@@ -191,8 +191,9 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
 
     row = {"name": a["name"], "commit": sha[:12], "train": shown(train_command(a, run, False)),
            "evaluate": shown(eval_command(a, run, os.path.join(run, "eval.json")))}
-    # the run folder remembers what it is the trial of: the same name with another commit or
-    # other training keys is another trial, not this one resumed or reused
+    # the run folder remembers what it is the trial of (written once its training has taken the
+    # keys): the same name with another commit or other keys is another trial, not this one
+    # resumed or reused
     stamp = os.path.join(run, "trial.json")
     want = {"commit": sha, "train": row["train"]}
     if os.path.exists(stamp):
@@ -201,9 +202,6 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
         if have != want:
             raise UserError(f"{run} holds trial {a['name']!r} of commit {have.get('commit', '?')[:12]} trained by "
                             f"`{have.get('train')}`, not this one; give this trial another name or move that folder")
-    else:
-        os.makedirs(run, exist_ok=True)
-        write_json(stamp, want, indent=1)
     if finished(run):
         print("trained already", flush=True)
         row.update(train_wall_s=None, train_peak_rss_mb=None, resumed=None)
@@ -214,6 +212,8 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
         t0 = time.perf_counter()
         rc = runner(cmd, tree, log)
         wall = time.perf_counter() - t0
+        if not os.path.exists(stamp) and os.path.exists(os.path.join(run, "config.yaml")):
+            write_json(stamp, want, indent=1)  # the training took its keys: the folder is this trial's
         if rc == 130:  # gtajax.train's exit after Ctrl-C (or SIGINT), its checkpoint saved
             raise UserError(f"the training was interrupted and saved its checkpoint ({log}); the same command "
                             "resumes it")

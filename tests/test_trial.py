@@ -111,6 +111,14 @@ def test_a_trial_trains_and_evaluates_at_its_commit_and_is_archived(repo, tmp_pa
     trial.run_trial(_args(tmp_path, name="T2"), runner=FakeCommands(), repo=str(r))
     names = [json.loads(x)["name"] for x in (tmp_path / "results" / "index.jsonl").read_text().splitlines()]
     assert names == ["T1", "T2"]
+    assert json.loads((tmp_path / "trials" / "T1" / "trial.json").read_text()) == {"commit": first, "train": row["train"]}
+    # a training that refused its keys (exit 2, no config.yaml) leaves the name free for the mended command
+    def refuses(cmd, cwd, log):
+        return 2 if "gtajax.train" in cmd else 0
+
+    with pytest.raises(UserError, match=r"training failed \(exit 2\)"):
+        trial.run_trial(_args(tmp_path, name="T4", train_args="lr=oops"), runner=refuses, repo=str(r))
+    trial.run_trial(_args(tmp_path, name="T4"), runner=FakeCommands(), repo=str(r))
     # the same name with other training keys, or at another commit, is refused, not reused
     for other in (dict(train_args="lr=1e-3"), dict(commit="HEAD")):
         with pytest.raises(UserError, match="holds trial 'T1' of commit .* not this one"):
