@@ -37,9 +37,10 @@ import sys
 import time
 
 from experiments import paper, runs_table, summary
-from gtajax.atomic import atomic_write, write_json
+from gtajax.atomic import copy_file, write_json
+from gtajax.checkpoint import finished as _finished
 from gtajax.cli import UserError, git_commit, option, run_cli
-from gtajax.evaluate.report import made_by_pool, split_metrics
+from gtajax.evaluate.report import made_by_pool, split_metrics, without_records
 from gtajax.learn.config import config_dict, config_from_dict, run_identity
 from gtajax.run.folder import identity_diff, read_yaml
 from gtajax.train import parse_config
@@ -90,16 +91,6 @@ def _differs(a, method, seed, path) -> str:
     except UserError as e:  # e.g. a run of an encoder this gtajax no longer has
         return str(e)
     return identity_diff(have, _wanted_identity(a, method, seed))
-
-
-def _finished(run_dir) -> bool:
-    """Whether the run's checkpoint says it finished — read from ``checkpoint.npz`` itself (the
-    metadata inside it; ``checkpoint.json`` is only a copy that a kill can leave behind).  A
-    corrupt checkpoint is a ``UserError`` naming it."""
-    from gtajax.checkpoint import read_meta
-
-    meta = read_meta(run_dir)
-    return bool(meta and meta.get("finished"))
 
 
 def _sh(cmd: list[str]) -> None:
@@ -178,8 +169,7 @@ def _archive(a, method, seed, noise, rep) -> dict:
     path = _archived(a, method, seed, noise)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     # the per-episode records stay in the run folder (megabytes); the metrics are what tables use
-    slim = dict(rep, results=[{k: v for k, v in r.items() if k != "records"} for r in rep["results"]])
-    write_json(path, slim)
+    write_json(path, without_records(rep))
     return rep
 
 
@@ -254,15 +244,11 @@ def _report(a, method, seed, noise=False) -> dict:
 def _archive_training(a, method, seed, run_dir) -> None:
     """A finished run's learning curve and config, kept (committed) as
     ``results/metrics/<method>-s<seed>.{jsonl,config.yaml}`` beside its evaluation report."""
-    import shutil
-
     os.makedirs(os.path.join(a["results"], "metrics"), exist_ok=True)
     for src, suffix in (("metrics.jsonl", ".jsonl"), ("config.yaml", ".config.yaml")):
         path = os.path.join(run_dir, src)
         if os.path.exists(path):
-            out = _archived_training(a, method, seed, suffix)
-            with open(path, "rb") as src_f:
-                atomic_write(out, lambda f: shutil.copyfileobj(src_f, f))
+            copy_file(path, _archived_training(a, method, seed, suffix))
 
 
 def collect(a, methods, noise_for=(), missing=None):

@@ -32,13 +32,14 @@ import os
 import re
 import resource
 import shlex
-import shutil
 import subprocess
 import sys
 import time
 
-from gtajax.atomic import atomic_write, write_json
+from gtajax.atomic import atomic_write, copy_file, write_json
+from gtajax.checkpoint import finished
 from gtajax.cli import UserError, option, run_cli
+from gtajax.evaluate.report import without_records
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -122,13 +123,6 @@ def run_logged(cmd: list[str], cwd: str, log: str) -> int:
             raise
 
 
-def finished(run: str) -> bool:
-    from gtajax.checkpoint import read_meta
-
-    meta = read_meta(run)
-    return bool(meta and meta.get("finished"))
-
-
 def matching_report(path: str, a: dict) -> dict | None:
     """The evaluation report at ``path`` when it was made with this trial's settings."""
     if not os.path.exists(path):
@@ -157,11 +151,9 @@ def archive(a: dict, rep: dict, run: str) -> tuple[str, str]:
     """The report without its per-episode records, and the learning curve, under ``results``."""
     os.makedirs(a["results"], exist_ok=True)
     rep_path = os.path.join(a["results"], f"{a['name']}-eval.json")
-    slim = dict(rep, results=[{k: v for k, v in r.items() if k != "records"} for r in rep["results"]])
-    write_json(rep_path, slim, indent=1)
+    write_json(rep_path, without_records(rep), indent=1)
     curve = os.path.join(a["results"], f"{a['name']}.jsonl")
-    with open(os.path.join(run, "metrics.jsonl"), "rb") as src:
-        atomic_write(curve, lambda f: shutil.copyfileobj(src, f))
+    copy_file(os.path.join(run, "metrics.jsonl"), curve)
     return rep_path, curve
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import threading
 from typing import Callable, Iterator
 
@@ -65,3 +66,9 @@ def write_text(path: str, text: str) -> None:
 def write_json(path: str, obj, **dump_kw) -> None:
     """``json.dump(obj, f, **dump_kw)``, atomically."""
     atomic_write(path, lambda f: json.dump(obj, f, **dump_kw), binary=False)
+
+
+def copy_file(src: str, path: str) -> None:
+    """A copy of the file ``src`` at ``path``, atomically."""
+    with open(src, "rb") as f_src:
+        atomic_write(path, lambda f: shutil.copyfileobj(f_src, f))

@@ -121,6 +121,14 @@ def read_meta(out: str) -> dict | None:
         raise _corrupt(path, e) from None
 
 
+def finished(out: str) -> bool:
+    """Whether the run in ``out`` finished, as its checkpoint says — read from ``checkpoint.npz``
+    itself (the metadata inside it; ``checkpoint.json`` is only a copy that a kill can leave
+    behind).  A corrupt checkpoint is a ``UserError`` naming it."""
+    meta = read_meta(out)
+    return bool(meta and meta.get("finished"))
+
+
 def load_checkpoint(out: str):
     """-> (arrays dict, meta); UserError for a missing, corrupt, foreign or non-finite file."""
     path = os.path.join(out, CHECKPOINT)

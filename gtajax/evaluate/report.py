@@ -19,6 +19,11 @@ def made_by_pool(report: dict) -> bool:
     return all("pool" in r for r in report.get("results", []))
 
 
+def without_records(report: dict) -> dict:
+    """The report without its per-episode records (megabytes): what is archived and committed."""
+    return dict(report, results=[{k: v for k, v in r.items() if k != "records"} for r in report["results"]])
+
+
 def split_metrics(report: dict, split: str, teacher: bool) -> dict | None:
     """The metrics of ``report``'s result for ``split`` with the teacher present or not (None when
     the report has no such result)."""
