@@ -226,10 +226,10 @@ def time_alternated(calls: dict, rounds: int) -> dict:
     return out
 
 
-def map_share(on_times, off_times) -> float:
-    """The map's share of the step from alternated calls: the median over rounds of
-    ``1 − t(off) / t(on)`` (each round's two calls ran back to back)."""
-    return statistics.median(1.0 - off / on for on, off in zip(on_times, off_times))
+def round_shares(on_times, off_times) -> list[float]:
+    """The map's share of the step in each round of alternated calls, ``1 − t(off) / t(on)``
+    (each round's two calls ran back to back); the benchmark reports their median."""
+    return [1.0 - off / on for on, off in zip(on_times, off_times)]
 
 
 def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -> dict:
@@ -424,9 +424,12 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
     header = f"{'path':<28s} {'envs':>6s} {'steps/s (med)':>14s} {'steps/s (best)':>14s} {'compile s':>9s}"
     print(header)
     nd = len(jax.devices())  # one per core unless devices= says otherwise (see __main__)
-    jax_rows = []
+    jax_rows, on_calls = [], {}
     for b in cfg["batches"]:
-        r = time_jax(env, b, _scan_len(cfg, b), cfg["repeats"], devices=nd)
+        call, row = prepare_jax(env, b, _scan_len(cfg, b), devices=nd)
+        r = timed_row(row, *zip(*(call(i) for i in range(cfg["repeats"]))))
+        if b in cfg["map_off_batches"]:  # compiled once: the map-share rounds below call it again
+            on_calls[b] = (call, row)
         jax_rows.append(r)
         print(_row(f"jax scan (Φ on), {r['devices']} dev", r), flush=True)
     result["jax"] = jax_rows
@@ -443,7 +446,7 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
     off_rows = []
     for b in cfg["map_off_batches"]:
         steps = _scan_len(cfg, b)
-        prepared = {"on": prepare_jax(env, b, steps, devices=nd)}
+        prepared = {"on": on_calls[b]}
         for variant in cfg["map_off_variants"]:
             with _MapOff(variant == "map_off"):  # traced and compiled inside: the patch is baked in
                 prepared[variant] = prepare_jax(env, b, steps, devices=nd)
@@ -454,8 +457,8 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
             r["variant"] = variant
             r["rounds"] = cfg["map_off_rounds"]
             r["on_steps_per_s_median"] = on["steps_per_s_median"]
-            r["map_share_of_step"] = map_share(times["on"][0], times[variant][0])
-            r["map_share_rounds"] = [1.0 - off / t_on for t_on, off in zip(times["on"][0], times[variant][0])]
+            r["map_share_rounds"] = round_shares(times["on"][0], times[variant][0])
+            r["map_share_of_step"] = statistics.median(r["map_share_rounds"])
             off_rows.append(r)
             print(_row(f"jax scan ({variant})", r) + f"   map share {100 * r['map_share_of_step']:+.1f} % "
                   f"(median of {r['rounds']} alternated rounds; Φ on {on['steps_per_s_median']:,.0f}/s)", flush=True)

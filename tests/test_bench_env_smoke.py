@@ -79,4 +79,5 @@ def test_map_share_alternates_and_pairs_the_rounds():
     out = bench.time_alternated({"on": fake("on"), "off": fake("off")}, 3)
     assert order == [("on", 0), ("off", 0), ("on", 1), ("off", 1), ("on", 2), ("off", 2)]
     assert out["on"] == ([1.0, 2.0, 4.0], [1, 1, 1]) and out["off"][0] == [0.8, 1.6, 3.2]
-    assert math.isclose(bench.map_share(out["on"][0], out["off"][0]), 0.2)
+    shares = bench.round_shares(out["on"][0], out["off"][0])
+    assert all(math.isclose(x, 0.2) for x in shares) and math.isclose(statistics.median(shares), 0.2)
