@@ -186,7 +186,9 @@ def _env_rows(out: Path) -> dict:
     env = _load(out, "env") or {}
     return {"2dev": {r["batch"]: r["steps_per_s_median"] for r in env.get("jax", [])},
             "1dev": {r["batch"]: r["steps_per_s_median"] for r in env.get("jax_1dev", [])},
-            "hires": {r["resolution"]: r["steps_per_s_median"] for r in env.get("hires", [])}}
+            "hires": {r["resolution"]: r["steps_per_s_median"] for r in env.get("hires", [])},
+            "map_share": {r.get("variant"): r.get("map_share_of_step") for r in env.get("map_off", [])
+                          if r.get("batch") == 4096}}
 
 
 def headline(out: Path) -> str:
@@ -211,12 +213,11 @@ def headline(out: Path) -> str:
                  "≥ 300 K"))
     rows.append(("env steps/s, 64 px / 128 px, 4096 envs", f"{k(env['hires'].get(64))} / {k(env['hires'].get(128))}",
                  "64 px ≥ 100 K"))
-    shares = {r.get("variant"): r.get("map_share_of_step") for r in (_load(out, "env") or {}).get("map_off", [])
-              if r.get("batch") == 4096}
-    if shares:  # issue 4's bar on the uncertainty map's cost
+    shares = {k: 100 * v for k, v in env["map_share"].items() if isinstance(v, (int, float))}
+    if env["map_share"]:  # issue 4's bar on the uncertainty map's cost
         rows.append(("the Φ map's share of the env step, 4096 envs (its update off / the whole map off, "
-                     "alternated rounds)", f"{f(100 * shares['phi_update_off'] if shares.get('phi_update_off') is not None else None, '.1f')} % / "
-                     f"{f(100 * shares['map_off'] if shares.get('map_off') is not None else None, '.1f')} %", "< 20 %"))
+                     "alternated rounds)", f"{f(shares.get('phi_update_off'), '.1f')} % / {f(shares.get('map_off'), '.1f')} %",
+                     "< 20 %"))
     lim = sc.get("env_limits")
     if lim:
         rows.append(("env cost per step at 4096 envs (XLA cost analysis)",
