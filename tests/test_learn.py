@@ -18,7 +18,7 @@ from gtajax.learn import layers
 from gtajax.learn.adam import (adam_init, adam_update, clip_by_global_norm, global_norm,
                                linear_schedule)
 from gtajax.learn.perception import PerceptionConfig, init_perception
-from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq, backbone, init_policy, initial_hidden
+from gtajax.learn.policy import PolicyConfig, apply_policy, apply_policy_seq, init_policy, initial_hidden
 from gtajax.learn.ppo import PPOLossConfig, gae, make_ppo_loss, ppo_loss_from_outputs
 from gtajax.world.objects import NUM_CATEGORIES
 
@@ -570,37 +570,6 @@ def test_policy_seq_equals_stepwise(tiny_policy, jit_step, jit_seq):
         np.testing.assert_allclose(logits[t], lt, atol=1e-5)
         np.testing.assert_allclose(values[t], vt, atol=1e-5)
     np.testing.assert_allclose(h_last, h, atol=1e-5)
-
-
-def test_value_split_picks_the_head_by_the_teacher_flag(tiny_policy, jit_step, jit_seq):
-    """value_split (issue 22, trial VS2): a second value head for the teacher-absent steps, the
-    flag picking per step; the other parameters are value_split=false's, and the sequence form
-    gives the stepwise values."""
-    cfg = dataclasses.replace(TINY, value_split=True)
-    params = _tiny_params(cfg)
-    assert set(params) == set(tiny_policy) | {"v_alone"}
-    for a, b in zip(jax.tree.leaves(tiny_policy), jax.tree.leaves({k: v for k, v in params.items() if k != "v_alone"})):
-        np.testing.assert_array_equal(a, b)
-    b = 6
-    obs = _obs(cfg, (b,), seed=5)
-    h0 = jnp.asarray(RNG.normal(size=(b, 8)), jnp.float32)
-    logits, value, h = jit_step(params, cfg, obs, h0, jnp.zeros(b))
-    logits0, value0, _ = jit_step(tiny_policy, TINY, obs, h0, jnp.zeros(b))
-    np.testing.assert_array_equal(logits, logits0)  # the policy is untouched
-    z = backbone(params, h)
-    alone = np.asarray(layers.dense_apply(params["v_alone"], z)[..., 0])
-    present = np.asarray(obs["teacher_present"])
-    assert present.any() and not present.all()
-    np.testing.assert_allclose(value, np.where(present, value0, alone), atol=1e-6)
-    assert not np.allclose(alone, value0)
-    t_len = 4
-    seq = _obs(cfg, (t_len, b), seed=6)
-    _, values, _ = jit_seq(params, cfg, seq, h0, jnp.zeros((t_len, b)))
-    h = h0
-    for t in range(t_len):
-        o = {k: (v if k == "target_rows" else v[t]) for k, v in seq.items()}
-        _, vt, h = jit_step(params, cfg, o, h, jnp.zeros(b))
-        np.testing.assert_allclose(values[t], vt, atol=1e-5)
 
 
 def test_ppo_loss_through_policy_gradients_finite(tiny_policy):

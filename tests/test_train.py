@@ -889,6 +889,9 @@ def test_a_config_written_before_the_new_defaults_reads_as_it_was_trained():
     assert config_from_dict({"goal_aux_coef": 0.0, "goal_blind": False}) == config_from_dict({})
     with pytest.raises(UserError, match="goal_aux_coef=0.5.*GB2.*a4326c1"):
         config_from_dict({"curriculum": "semi75", "goal_aux_coef": 0.5, "goal_blind": True})
+    assert config_from_dict({"curriculum": "semi75", "value_split": False}) == config_from_dict({"curriculum": "semi75"})
+    with pytest.raises(UserError, match="value_split=True.*VS2.*57156fd"):
+        config_from_dict({"curriculum": "semi75", "value_split": True})
     from gtajax.train import parse_config
 
     with pytest.raises(UserError, match="stop_pos_weight is no longer a key"):

@@ -79,8 +79,6 @@ class TrainConfig:
                                 "* its logit), else a policy action over the others; PPO cannot learn to give up "
                                 "by stopping (needs stop_aux_coef > 0)")
     stop_sharpness: float = option(2.0, "scale of the Stop head's log-odds in the gated Stop probability")
-    value_split: bool = option(False, "two value heads, for the teacher-present and the teacher-absent steps "
-                                      "(the flag picks): a lever for Semi-75's F3 (issue 22, trial VS2)")
     out: str = option("", "run folder (default runs/<curriculum>-s<seed>)")
     resume: bool = option(False, "continue the run in `out` from its checkpoint (bit-for-bit)")
     quiet: bool = option(False, "plain log lines instead of the progress bar")
@@ -176,6 +174,8 @@ REMOVED_LEVERS = {
                            "(experiments/results/trials.md)", "a4326c1"),
     "goal_blind": (False, "teaching the goal-distance and Stop heads without the teacher (goal_blind=true) lost issue "
                           "22's trial GB2 (experiments/results/trials.md)", "a4326c1"),
+    "value_split": (False, "a second value head for the teacher-absent steps (value_split=true) lost issue 22's trial "
+                           "VS2: -0.6 point without the teacher, -6.7 with it (experiments/results/trials.md)", "57156fd"),
 }
 
 

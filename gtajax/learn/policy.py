@@ -104,10 +104,6 @@ class PolicyConfig:
     supervised loss when Stop would succeed."""
     stop_sharpness: float = 2.0
     """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
-    value_split: bool = False
-    """Two value heads on the backbone, one for the teacher-present steps and one for the
-    teacher-absent ones (the flag picks), so the present episodes' larger returns do not set
-    the value the absent ones' advantages are measured against (issue 22, Semi-75's F3)."""
 
     def __post_init__(self):
         if self.image_size % 8 or self.image_size <= 0:
@@ -177,8 +173,6 @@ def _init_core(keys, cfg: PolicyConfig, params: dict) -> dict:
         params["stop"] = dense_init(next(keys), n, 1, gain=0.01)
         # a low prior: about 1 % of a random walk's states are ones where Stop succeeds
         params["stop"]["b"] = jnp.full((1,), -4.0, F32)
-    if cfg.value_split:  # drawn last: the other heads' initial weights stay those of value_split=false
-        params["v_alone"] = dense_init(next(keys), n, 1, gain=1.0)
     return params
 
 
@@ -279,17 +273,14 @@ def backbone(params, h):
     return h
 
 
-def heads(params, h, stop_gate: float | bool = False, teacher=None):
-    """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``
-    (``teacher [...]``, the teacher-present flag, picks the value head where there are two)."""
-    return _heads_from(params, backbone(params, h), stop_gate, teacher)[:2]
+def heads(params, h, stop_gate: float | bool = False):
+    """Shared ReLU backbone then linear heads: ``h [..., H] -> (logits [..., A], value [...])``."""
+    return _heads_from(params, backbone(params, h), stop_gate)[:2]
 
 
-def _heads_from(params, z, stop_gate: float | bool, teacher=None):
+def _heads_from(params, z, stop_gate: float | bool):
     """Policy logits, value and (with a Stop head) the Stop-success logit from the backbone's ``z``."""
     logits, value = dense_apply(params["pi"], z), dense_apply(params["v"], z)[..., 0]
-    if "v_alone" in params:
-        value = jnp.where(teacher > 0.5, value, dense_apply(params["v_alone"], z)[..., 0])
     stop = dense_apply(params["stop"], z)[..., 0] if "stop" in params else None
     if stop_gate is not False:
         logits = gated_stop_logits(logits, jax.lax.stop_gradient(stop), float(stop_gate))
@@ -315,8 +306,7 @@ def apply_policy(params, cfg: PolicyConfig, obs, hidden, reset):
     """
     x = gru_inputs(params, cfg, obs, reset)
     h = gru_lib.gru_apply(params["gru"], x, hidden, reset)
-    logits, value = heads(params, h, cfg.stop_sharpness if cfg.stop_gate else False,
-                          obs.get("teacher_present"))
+    logits, value = heads(params, h, cfg.stop_sharpness if cfg.stop_gate else False)
     return logits, value, h
 
 
@@ -330,7 +320,6 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     on all T*B rows at once; only the recurrent matmul is scanned.
     """
     t, b = resets.shape
-    teacher = obs_seq.get("teacher_present")  # [T, B]
     obs_seq = dict(obs_seq)
     rows = obs_seq.pop("target_rows", None)  # [C, E]: not per step
     flat = jax.tree_util.tree_map(lambda x: x.reshape((t * b,) + x.shape[2:]), obs_seq)
@@ -339,8 +328,7 @@ def apply_policy_seq(params, cfg: PolicyConfig, obs_seq, hidden0, resets, with_s
     x = gru_inputs(params, cfg, flat, resets.reshape(t * b))
     xp = gru_lib.gru_input_proj(params["gru"], x).reshape(t, b, -1)
     hs, h_last = gru_lib.gru_scan_from_proj(params["gru"], xp, hidden0, resets)
-    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_sharpness if cfg.stop_gate else False,
-                                       teacher)
+    logits, values, stop = _heads_from(params, backbone(params, hs), cfg.stop_sharpness if cfg.stop_gate else False)
     if with_stop:
         return logits, values, h_last, stop
     return logits, values, h_last

@@ -77,7 +77,6 @@ def policy_config(cfg: TrainConfig, ecfg: EnvConfig) -> PolicyConfig:
             stop_head=cfg.stop_aux_coef > 0,
             stop_gate=bool(cfg.stop_gate),
             stop_sharpness=float(cfg.stop_sharpness),
-            value_split=bool(cfg.value_split),
         )
     except ValueError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
