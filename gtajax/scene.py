@@ -29,7 +29,7 @@ import numpy as np
 from gtajax.render import camera
 from gtajax.render.camera import POSES_PER_CELL, check_resolution
 from gtajax.render.raycast import distance_table
-from gtajax.render.static import StaticTables, pose_rays, render_static_poses, static_tables
+from gtajax.render.static import StaticTables, pose_rays, render_static_poses, shape_free, static_tables
 from gtajax.render.visibility import SLOT_LIFT, SUCCESS_DISTANCE, slot_visibility
 from gtajax.uncertainty import distance
 from gtajax.world import navigation, objects
@@ -84,13 +84,32 @@ class Scene:
         return int(self.cache_depth.nbytes + self.cache_rgbc.nbytes)
 
 
-@functools.partial(jax.jit, static_argnames=("resolution",))
+CHUNKS_PER_BLOCK = 64  # render_static_poses' chunks per compiled call of the cache build
+
+
 def _build_cache(st: StaticTables, cams, resolution: int):
-    rays = pose_rays(resolution)
-    n = cams.shape[0]
-    all_cams = jnp.repeat(cams, POSES_PER_CELL, axis=0)
-    dir_index = jnp.tile(jnp.arange(POSES_PER_CELL, dtype=jnp.int32), n)
-    return render_static_poses(st, all_cams, dir_index, rays, chunk=max(1, 16384 // (resolution * resolution)))
+    """The per-pose static render, ``(depth [N·16, P], rgbc [N·16, P])``, in blocks of a fixed
+    number of poses (the last padded with copies of its last pose) through the kitchen's
+    :func:`gtajax.render.static.shape_free` tables: one compile per size class of kitchen and
+    resolution, not one per kitchen.  Each ray's result is its own, whatever block it is in."""
+    chunk = max(1, 16384 // (resolution * resolution))
+    block = chunk * CHUNKS_PER_BLOCK
+    st = shape_free(st)
+    cams = np.asarray(cams)
+    all_cams = np.repeat(cams, POSES_PER_CELL, axis=0)
+    dir_index = np.tile(np.arange(POSES_PER_CELL, dtype=np.int32), len(cams))
+    n = len(all_cams)
+    pad = (-n) % block
+    all_cams = np.concatenate([all_cams, np.repeat(all_cams[-1:], pad, axis=0)])
+    dir_index = np.concatenate([dir_index, np.repeat(dir_index[-1:], pad)])
+    parts = [_render_block(st, jnp.asarray(all_cams[i : i + block]), jnp.asarray(dir_index[i : i + block]),
+                           resolution, chunk) for i in range(0, n + pad, block)]
+    return tuple(jnp.concatenate([p[k] for p in parts])[:n] for k in range(2))
+
+
+@functools.partial(jax.jit, static_argnames=("resolution", "chunk"))
+def _render_block(st: StaticTables, cams, dir_index, resolution: int, chunk: int):
+    return render_static_poses(st, cams, dir_index, pose_rays(resolution), chunk=chunk)
 
 
 def goal_distances(kitchen: Kitchen, by_cat: np.ndarray) -> np.ndarray:

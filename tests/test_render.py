@@ -467,3 +467,40 @@ def test_blend_is_the_rounded_float_blend():
         assert np.abs(cg - want).max() <= 0.5 + 1 / 256 * 255 / 2 + 1e-6
         assert (cg[:16] == ca[:16]).all() and (cg[16:32] == cb[16:32]).all()
     assert ((got >> 24) == (a >> 24)).all()
+
+
+def test_flat_padded_raycast_is_the_raycast():
+    """The kitchen build's raycasts read the voxels flat and padded to a size class
+    (``raycast.padded_table``, so kitchens share compiles): every ray gives exactly what it gives
+    through the [nx, ny, nz] table, rays that leave the grid included."""
+    from gtajax.render.raycast import distance_table, padded_table, raycast, raycast_flat
+
+    r = np.random.default_rng(7)
+    grid = (r.uniform(size=(13, 7, 11)) < 0.08).astype(np.uint8) * r.integers(1, 5, size=(13, 7, 11)).astype(np.uint8)
+    table = distance_table(grid)
+    flat, dims = padded_table(table)
+    assert flat.size == 1 << 16 and (dims == table.shape).all() and (flat[: table.size] == table.reshape(-1)).all()
+    assert padded_table(np.zeros((70, 40, 30), np.uint8))[0].size == 1 << 17  # the next power of two
+    o = jnp.asarray(r.uniform(0, 1, size=(3000, 3)) * np.array(table.shape), jnp.float32)
+    d = jnp.asarray(r.normal(size=(3000, 3)), jnp.float32)
+    a = raycast(jnp.asarray(table), o, d)
+    b = raycast_flat(jnp.asarray(flat), jnp.asarray(dims), o, d)
+    assert np.isinf(np.asarray(a[0])).any() and np.isfinite(np.asarray(a[0])).any()  # misses and hits
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_kitchens_of_one_size_class_share_the_build_compiles():
+    """Two kitchens of different grid shapes and numbers of cells and slots, in one size class
+    (2^18 to 2^19 voxels, at most 64 candidate slots), compile the pose-cache render and the
+    occlusion test once between them, not once each (issue 25's cold start), at a resolution no
+    other test builds."""
+    from gtajax import scene as scene_lib
+    from gtajax.render import visibility
+
+    before = scene_lib._render_block._cache_size(), visibility._occlusion._cache_size()
+    a, b = (build_scene(name, resolution=24) for name in ("kitchen_09", "kitchen_11"))
+    assert a.kitchen.voxels.grid.shape != b.kitchen.voxels.grid.shape and a.num_poses != b.num_poses
+    assert len(a.kitchen.candidate_slots) != len(b.kitchen.candidate_slots)
+    assert scene_lib._render_block._cache_size() - before[0] <= 1
+    assert visibility._occlusion._cache_size() - before[1] <= 1

@@ -73,10 +73,31 @@ def _exposed_face(flat, strides, dims, o, d, t, hidx, axis):
 
 
 def raycast(table: jax.Array, origin: jax.Array, direction: jax.Array, max_steps: int = 256):
-    """Cast rays through the voxel table.
+    """Cast rays through the voxel table: uint8 [nx, ny, nz] from :func:`distance_table` (see
+    :func:`raycast_flat`)."""
+    return raycast_flat(table.reshape(-1), jnp.array(table.shape, jnp.int32), origin, direction, max_steps)
+
+
+def padded_table(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(flat, dims)``: the table flattened (C order) and padded to a power of two of at least
+    2^16 voxels, and its shape as int32 [3].  :func:`raycast_flat` reads only the first
+    ``prod(dims)`` entries, so kitchens of different sizes share one compiled raycast per size
+    class (a kitchen build compiled its raycasts anew for every grid shape: docs/performance_notes.md)."""
+    table = np.asarray(table)
+    flat = table.reshape(-1)
+    size = max(1 << 16, 1 << int(np.ceil(np.log2(max(flat.size, 1)))))
+    out = np.full(size, EMPTY_CODE + 1, np.uint8)
+    out[: flat.size] = flat
+    return out, np.array(table.shape, np.int32)
+
+
+def raycast_flat(flat: jax.Array, dims: jax.Array, origin: jax.Array, direction: jax.Array, max_steps: int = 256):
+    """Cast rays through a voxel table given flat, with its shape as data.
 
     Args:
-      table: uint8 [nx, ny, nz] from :func:`distance_table`.
+      flat: uint8 [L] the table of :func:`distance_table` in C order, ``L ≥ prod(dims)`` (the
+        entries past it are never read: :func:`padded_table`).
+      dims: int32 [3] the table's shape (nx, ny, nz).
       origin: float32 [..., 3] ray origins in *voxel units* (local metres minus the grid origin,
         divided by the voxel size).
       direction: float32 [..., 3] ray directions in voxel units (any length).
@@ -91,9 +112,8 @@ def raycast(table: jax.Array, origin: jax.Array, direction: jax.Array, max_steps
     o = origin.reshape(-1, 3).astype(jnp.float32)
     d = direction.reshape(-1, 3).astype(jnp.float32)
     n = o.shape[0]
-    dims = jnp.array(table.shape, jnp.int32)
-    flat = table.reshape(-1)
-    strides = jnp.array([table.shape[1] * table.shape[2], table.shape[2], 1], jnp.int32)
+    dims = jnp.asarray(dims, jnp.int32)
+    strides = jnp.stack([dims[1] * dims[2], dims[2], jnp.int32(1)])
     pos_dir = d > 0
     neg_dir = d < 0
     inv = jnp.where(d != 0, 1.0 / jnp.where(d != 0, jnp.abs(d), 1.0), jnp.inf)

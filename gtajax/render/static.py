@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.raycast import raycast
+from gtajax.render.raycast import EMPTY_CODE, padded_table, raycast_flat
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 FLOOR_CHECKER = 0.5  # metres: size of the floor's checker tiles (a texture cue for motion)
@@ -19,20 +19,32 @@ CHECKER_DARKEN = 0.9
 class StaticTables(NamedTuple):
     """Device arrays of one kitchen for static raycasting (a pytree)."""
 
-    table: jax.Array  # uint8 [nx, ny, nz] distance-coded voxels
+    table: jax.Array  # uint8 [nx, ny, nz] distance-coded voxels (or flat [L ≥ nx·ny·nz]: shape_free)
     rgb: jax.Array  # int32 [M + 1, 3] material colours
     class_id: jax.Array  # int32 [M + 1] material classes
     origin: jax.Array  # float32 [3] local position of voxel (0, 0, 0)
     voxel: jax.Array  # float32 [] voxel edge, metres
     floor_class: jax.Array  # int32 []
+    dims: jax.Array  # int32 [3] the table's shape (nx, ny, nz)
 
 
 def static_tables(table, rgb, class_id, origin, voxel, floor_class) -> StaticTables:
     return StaticTables(
         jnp.asarray(table), jnp.asarray(np.asarray(rgb).astype(np.int32)),
         jnp.asarray(np.maximum(np.asarray(class_id), 0).astype(np.int32)), jnp.asarray(origin, jnp.float32),
-        jnp.float32(voxel), jnp.int32(floor_class),
+        jnp.float32(voxel), jnp.int32(floor_class), jnp.asarray(np.shape(table), jnp.int32),
     )
+
+
+def shape_free(st: StaticTables) -> StaticTables:
+    """The same tables with array shapes that do not depend on the kitchen's size: the voxels
+    flat and padded (:func:`gtajax.render.raycast.padded_table`), the materials padded to the 128
+    ids a table can hold.  The kitchen build's raycasts then compile once per size class instead
+    of once per kitchen; every ray gives what it gives through ``st`` (the padding is never read)."""
+    flat, dims = padded_table(np.asarray(st.table))
+    pad = lambda x: np.concatenate([x, np.zeros((EMPTY_CODE - len(x),) + x.shape[1:], x.dtype)])  # noqa: E731
+    return st._replace(table=jnp.asarray(flat), dims=jnp.asarray(dims), rgb=jnp.asarray(pad(np.asarray(st.rgb))),
+                       class_id=jnp.asarray(pad(np.asarray(st.class_id))))
 
 
 def render_rays(st: StaticTables, cam, dirs):
@@ -74,7 +86,7 @@ def render_static_poses(st: StaticTables, cams, dir_index, rays, chunk: int = 16
 def _render_flat(st: StaticTables, origins, dirs):
     """Like render_rays but with one origin per ray."""
     o = (origins - st.origin) / st.voxel
-    t, label, axis = raycast(st.table, o, dirs / st.voxel)
+    t, label, axis = raycast_flat(st.table.reshape(-1), st.dims, o, dirs / st.voxel)
     lab = label.astype(jnp.int32)
     cls = st.class_id[lab]
     sign = (jnp.take_along_axis(dirs, axis[:, None], axis=1)[:, 0] > 0).astype(jnp.int32)

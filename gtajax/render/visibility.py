@@ -14,18 +14,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.raycast import raycast
+from gtajax.render.raycast import padded_table, raycast_flat
 
 SLOT_LIFT = 0.04  # metres above the surface: roughly a small object's centre
 SUCCESS_DISTANCE = 1.0  # metres, AI2-THOR's visibilityDistance (docs/design.md §1)
 
 
+MIN_POINTS = 64  # slots are padded to a power of two, at least this: kitchens share the compiled occlusion test
+
+
 @jax.jit
-def _occlusion(table, origin, voxel, cams, points):
-    """bool [C, S]: the straight segment cam → point is free of static geometry."""
+def _occlusion(flat, dims, origin, voxel, cams, points):
+    """bool [C, S]: the straight segment cam → point is free of static geometry (the voxel table
+    given flat, :func:`gtajax.render.raycast.padded_table`)."""
     o = (cams[:, None, :] - origin) / voxel  # [C, 1, 3]
     d = (points[None, :, :] - cams[:, None, :]) / voxel  # [C, S, 3]
-    t, _, _ = raycast(table, jnp.broadcast_to(o, d.shape), d)
+    t, _, _ = raycast_flat(flat, dims, jnp.broadcast_to(o, d.shape), d)
     return t >= 1.0 - 1e-4
 
 
@@ -35,13 +39,16 @@ def slot_visibility(table: np.ndarray, origin: np.ndarray, voxel: float, cams: n
     c, s = len(cams), len(points)
     if s == 0 or c == 0:
         return np.zeros((c, camera.POSES_PER_CELL, s), bool)
-    tj = jnp.asarray(table)
+    flat, dims = (jnp.asarray(x) for x in padded_table(table))
     voxel = jnp.float32(voxel)
-    # every chunk ``chunk`` cameras (the last one padded with copies of its last camera): one
-    # compile per kitchen, not two
+    # every chunk ``chunk`` cameras (the last one padded with copies of its last camera), the
+    # slots padded with copies of the last one, the table flat and padded: one compile per size
+    # class of kitchen, not one per kitchen (each segment's answer is its own)
     padded = np.concatenate([cams, np.repeat(cams[-1:], (-c) % chunk, axis=0)])
+    size = max(MIN_POINTS, 1 << int(np.ceil(np.log2(s))))
+    pts = jnp.asarray(np.concatenate([points, np.repeat(points[-1:], size - s, axis=0)]))
     occ = np.concatenate(
-        [np.asarray(_occlusion(tj, jnp.asarray(origin), voxel, jnp.asarray(padded[i : i + chunk]), jnp.asarray(points)))
+        [np.asarray(_occlusion(flat, dims, jnp.asarray(origin), voxel, jnp.asarray(padded[i : i + chunk]), pts))[:, :s]
          for i in range(0, c, chunk)]
     )[:c]
     rel = points[None, :, :] - cams[:, None, :]  # [C, S, 3]
