@@ -84,7 +84,7 @@ class Scene:
         return int(self.cache_depth.nbytes + self.cache_rgbc.nbytes)
 
 
-CHUNKS_PER_BLOCK = 64  # render_static_poses' chunks per compiled call of the cache build
+CHUNKS_PER_BLOCK = 8  # render_static_poses' chunks per compiled call of the cache build (few poses of padding)
 
 
 def _build_cache(st: StaticTables, cams, resolution: int):
