@@ -493,8 +493,9 @@ def test_flat_padded_raycast_is_the_raycast():
 def test_kitchens_of_one_size_class_share_the_build_compiles():
     """Two kitchens of different grid shapes and numbers of cells and slots, in one size class
     (2^18 to 2^19 voxels, at most 64 candidate slots), compile the pose-cache render and the
-    occlusion test once between them, not once each (issue 25's cold start), at a resolution no
-    other test builds."""
+    occlusion test once between them, not once each (issue 25's cold start); the render at a
+    resolution no other test builds (the occlusion test has no resolution: an earlier test's
+    kitchen of the same class may have compiled it already)."""
     from gtajax import scene as scene_lib
     from gtajax.render import visibility
 
