@@ -85,6 +85,7 @@ class Scene:
 
 
 CHUNKS_PER_BLOCK = 8  # render_static_poses' chunks per compiled call of the cache build (few poses of padding)
+MIN_BLOCK_POSES = 64  # ... and at least this many poses per call (at 128 px a chunk is one pose)
 
 
 def _build_cache(st: StaticTables, cams, resolution: int):
@@ -93,7 +94,7 @@ def _build_cache(st: StaticTables, cams, resolution: int):
     :func:`gtajax.render.static.shape_free` tables: one compile per size class of kitchen and
     resolution, not one per kitchen.  Each ray's result is its own, whatever block it is in."""
     chunk = max(1, 16384 // (resolution * resolution))
-    block = chunk * CHUNKS_PER_BLOCK
+    block = chunk * max(CHUNKS_PER_BLOCK, -(-MIN_BLOCK_POSES // chunk))
     st = shape_free(st)
     cams = np.asarray(cams)
     all_cams = np.repeat(cams, POSES_PER_CELL, axis=0)
