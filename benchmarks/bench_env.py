@@ -207,11 +207,15 @@ def timed_row(row: dict, times, episodes) -> dict:
                 seconds_median=statistics.median(times), episodes_ended_per_call=sum(episodes) / len(times))
 
 
-def time_jax(env, batch, steps, repeats, seed=0, devices=1):
-    """The jax scan's steps/s at ``batch`` envs: the median and best of ``repeats`` calls."""
-    call, row = prepare_jax(env, batch, steps, seed, devices)
+def time_prepared(call, row: dict, repeats: int) -> dict:
+    """``repeats`` calls of a :func:`prepare_jax` scan, timed: its row with steps/s."""
     times, episodes = zip(*(call(r) for r in range(repeats)))
     return timed_row(row, times, episodes)
+
+
+def time_jax(env, batch, steps, repeats, seed=0, devices=1):
+    """The jax scan's steps/s at ``batch`` envs: the median and best of ``repeats`` calls."""
+    return time_prepared(*prepare_jax(env, batch, steps, seed, devices), repeats)
 
 
 def time_alternated(calls: dict, rounds: int) -> dict:
@@ -427,7 +431,7 @@ def _jax_rows(env, cfg, result: dict) -> list[dict]:
     jax_rows, on_calls = [], {}
     for b in cfg["batches"]:
         call, row = prepare_jax(env, b, _scan_len(cfg, b), devices=nd)
-        r = timed_row(row, *zip(*(call(i) for i in range(cfg["repeats"]))))
+        r = time_prepared(call, row, cfg["repeats"])
         if b in cfg["map_off_batches"]:  # compiled once: the map-share rounds below call it again
             on_calls[b] = (call, row)
         jax_rows.append(r)
