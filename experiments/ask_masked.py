@@ -37,13 +37,13 @@ def main(argv=None) -> int:
     from gtajax.evaluate.__main__ import main as evaluate
     from gtajax.learn import agent
 
-    def act(params, pcfg, cobs, embeddings, hidden, reset, noise=None):  # agent.act, Ask masked
-        pobs = agent.policy_obs(cobs, embeddings, pcfg)
-        pobs["percept"] = agent.percept(params, pobs["pixels"])
-        logits, value, hidden = agent.apply_policy(params, pcfg, pobs, hidden, reset)
+    policy_act = agent.act
+
+    def act(params, pcfg, cobs, embeddings, hidden, reset, noise=None):  # agent.act, its action re-drawn
+        _, logits, value, hidden, percept = policy_act(params, pcfg, cobs, embeddings, hidden, reset, noise)
         logits = ask_masked(logits, cobs["teacher_present"])
         action = jnp.argmax(logits if noise is None else logits + noise, axis=-1).astype(jnp.int32)
-        return action, logits, value, hidden, pobs["percept"]
+        return action, logits, value, hidden, percept
 
     agent.act = act  # this process only: the evaluator traces agent.act when it compiles
     return evaluate(sys.argv[1:] if argv is None else argv)
