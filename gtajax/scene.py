@@ -28,7 +28,7 @@ import numpy as np
 
 from gtajax.render import camera
 from gtajax.render.camera import POSES_PER_CELL, check_resolution
-from gtajax.render.raycast import distance_table
+from gtajax.render.raycast import distance_table, pad_rows
 from gtajax.render.static import StaticTables, pose_rays, render_static_poses, shape_free, static_tables
 from gtajax.render.visibility import SLOT_LIFT, SUCCESS_DISTANCE, slot_visibility
 from gtajax.uncertainty import distance
@@ -96,15 +96,12 @@ def _build_cache(st: StaticTables, cams, resolution: int):
     chunk = max(1, 16384 // (resolution * resolution))
     block = chunk * max(CHUNKS_PER_BLOCK, -(-MIN_BLOCK_POSES // chunk))
     st = shape_free(st)
-    cams = np.asarray(cams)
-    all_cams = np.repeat(cams, POSES_PER_CELL, axis=0)
-    dir_index = np.tile(np.arange(POSES_PER_CELL, dtype=np.int32), len(cams))
-    n = len(all_cams)
-    pad = (-n) % block
-    all_cams = np.concatenate([all_cams, np.repeat(all_cams[-1:], pad, axis=0)])
-    dir_index = np.concatenate([dir_index, np.repeat(dir_index[-1:], pad)])
+    n = len(cams) * POSES_PER_CELL
+    size = n + (-n) % block
+    all_cams = pad_rows(np.repeat(cams, POSES_PER_CELL, axis=0), size)
+    dir_index = pad_rows(np.tile(np.arange(POSES_PER_CELL, dtype=np.int32), len(cams)), size)
     parts = [_render_block(st, jnp.asarray(all_cams[i : i + block]), jnp.asarray(dir_index[i : i + block]),
-                           resolution, chunk) for i in range(0, n + pad, block)]
+                           resolution, chunk) for i in range(0, size, block)]
     return tuple(jnp.concatenate([p[k] for p in parts])[:n] for k in range(2))
 
 
@@ -160,7 +157,7 @@ def build_scene(kitchen: Kitchen | str, resolution: int = 32, cache: bool = True
 
     cache_depth = cache_rgbc = None
     if cache:
-        cache_depth, cache_rgbc = _build_cache(st, jnp.asarray(cams), resolution)
+        cache_depth, cache_rgbc = _build_cache(st, cams, resolution)
         cache_depth.block_until_ready()
     return Scene(
         kitchen=kitchen,

@@ -85,10 +85,20 @@ def padded_table(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     class (a kitchen build compiled its raycasts anew for every grid shape: docs/performance_notes.md)."""
     table = np.asarray(table)
     flat = table.reshape(-1)
-    size = max(1 << 16, 1 << int(np.ceil(np.log2(max(flat.size, 1)))))
-    out = np.full(size, EMPTY_CODE + 1, np.uint8)
+    out = np.full(padded_size(flat.size, 1 << 16), EMPTY_CODE + 1, np.uint8)
     out[: flat.size] = flat
     return out, np.array(table.shape, np.int32)
+
+
+def padded_size(n: int, minimum: int) -> int:
+    """The size class of ``n`` items: the next power of two, and at least ``minimum``."""
+    return max(minimum, 1 << int(np.ceil(np.log2(max(n, 1)))))
+
+
+def pad_rows(x: np.ndarray, size: int) -> np.ndarray:
+    """``x`` with copies of its last row appended up to ``size`` rows (the padding of a batch whose
+    extra rows are computed and dropped)."""
+    return np.concatenate([x, np.repeat(x[-1:], size - len(x), axis=0)])
 
 
 def raycast_flat(flat: jax.Array, dims: jax.Array, origin: jax.Array, direction: jax.Array, max_steps: int = 256):

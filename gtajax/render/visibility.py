@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.raycast import padded_table, raycast_flat
+from gtajax.render.raycast import pad_rows, padded_size, padded_table, raycast_flat
 
 SLOT_LIFT = 0.04  # metres above the surface: roughly a small object's centre
 SUCCESS_DISTANCE = 1.0  # metres, AI2-THOR's visibilityDistance (docs/design.md §1)
@@ -44,9 +44,8 @@ def slot_visibility(table: np.ndarray, origin: np.ndarray, voxel: float, cams: n
     # every chunk ``chunk`` cameras (the last one padded with copies of its last camera), the
     # slots padded with copies of the last one, the table flat and padded: one compile per size
     # class of kitchen, not one per kitchen (each segment's answer is its own)
-    padded = np.concatenate([cams, np.repeat(cams[-1:], (-c) % chunk, axis=0)])
-    size = max(MIN_POINTS, 1 << int(np.ceil(np.log2(s))))
-    pts = jnp.asarray(np.concatenate([points, np.repeat(points[-1:], size - s, axis=0)]))
+    padded = pad_rows(cams, c + (-c) % chunk)
+    pts = jnp.asarray(pad_rows(points, padded_size(s, MIN_POINTS)))
     occ = np.concatenate(
         [np.asarray(_occlusion(flat, dims, jnp.asarray(origin), voxel, jnp.asarray(padded[i : i + chunk]), pts))[:, :s]
          for i in range(0, c, chunk)]
