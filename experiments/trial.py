@@ -36,7 +36,7 @@ import subprocess
 import sys
 import time
 
-from gtajax.atomic import atomic_write, copy_file, write_json
+from gtajax.atomic import copy_file, write_json, write_text
 from gtajax.checkpoint import finished
 from gtajax.cli import UserError, option, run_cli
 from gtajax.evaluate.report import without_records
@@ -236,7 +236,7 @@ def run_trial(a: dict, runner=run_logged, repo: str = REPO) -> dict:
         for k in ("train_wall_s", "train_peak_rss_mb", "resumed"):  # the training's figures, kept
             row[k] = prev.get(k)
     rows = [r for r in rows if r.get("name") != a["name"]] + [row]  # one row per trial
-    atomic_write(index, lambda f: f.write("".join(json.dumps(r) + "\n" for r in rows)), binary=False)
+    write_text(index, "".join(json.dumps(r) + "\n" for r in rows))
     for split, by in row["results"].items():
         cells = ", ".join(f"teacher {k} SR {100 * v['sr']:.1f} % (SPL {100 * v['spl']:.1f})" for k, v in by.items())
         print(f"{a['name']} {split}: {cells}")
