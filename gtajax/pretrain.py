@@ -47,7 +47,7 @@ class PretrainArgs:
     """The keys of ``python -m gtajax.pretrain`` (``--help`` prints them)."""
 
     out: str = option("", "where to write the .npz ('' = gtajax/learn/data/perception-<resolution>.npz)")
-    resolution: int = option(32, "image side in pixels (a multiple of 4)")
+    resolution: int = option(32, "image side in pixels (a multiple of 8)")
     kitchens: list[str] = option([], "kitchens of the random walks (empty = the training kitchens; then the report "
                                  "also scores the test kitchens)")
     envs: int = option(512, "parallel random walks")
@@ -175,8 +175,9 @@ def train_encoder(px, cls, cfg: P.PerceptionConfig, steps: int, batch: int, lr: 
 
 def _run(a: dict, command: str) -> int:
     res = int(a["resolution"])
-    if res % 4 or res <= 0:
-        raise UserError(f"resolution={res} must be a positive multiple of 4")
+    if res % 8 or res <= 0:  # the policy merges the encoder's res/4 grid 2x2
+        raise UserError(f"resolution={res} must be a positive multiple of 8 (the encoder's 4x4 patches, then "
+                        "the policy's 2x2 merge)")
     for k in ("envs", "frames", "val_frames", "walk_steps", "steps", "batch"):
         if int(a[k]) <= 0:
             raise UserError(f"{k} must be a positive integer, got {a[k]}")

@@ -112,6 +112,21 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"{name} must be positive, got {getattr(cfg, name)!r}")
+    if not (isinstance(cfg.resolution, int) and cfg.resolution > 0 and cfg.resolution % 8 == 0):
+        raise ConfigError(f"resolution must be a positive multiple of 8 (the frozen encoder's 4x4 patches, "
+                          f"then the 2x2 merge), got {cfg.resolution!r}")
+    for name in ("target_proj", "feedback_proj", "perception_merge"):
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"{name} must be a positive integer, got {getattr(cfg, name)!r}")
+    # coefficients of a loss term: a negative one would train the network away from its target
+    for name in ("vf_coef", "ent_coef", "stop_aux_coef", "reward_shaping"):
+        if getattr(cfg, name) < 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
+    if cfg.encoder_dense < 0:
+        raise ConfigError(f"encoder_dense must be >= 0 (0: no dense layer), got {cfg.encoder_dense!r}")
+    if not cfg.stop_sharpness > 0:
+        raise ConfigError(f"stop_sharpness must be positive (it scales the Stop head's log-odds), "
+                          f"got {cfg.stop_sharpness!r}")
     if not (0 < cfg.gamma <= 1 and 0 <= cfg.gae_lambda <= 1):
         raise ConfigError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {cfg.gamma}, {cfg.gae_lambda}")
     if cfg.num_envs % num_devices:
