@@ -10,10 +10,12 @@ line.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 
 from gtajax import progress
-from gtajax.cli import option, run_cli
+from gtajax.atomic import atomic_path
+from gtajax.cli import UserError, check_writable, option, run_cli
 
 
 @dataclasses.dataclass
@@ -21,7 +23,7 @@ class RenderArgs:
     """The keys of ``python -m gtajax.view`` (``--help`` prints them)."""
 
     kitchen: str = option("kitchen_01", "a built-in kitchen name or a kitchen file path")
-    out: str = option("", "PNG path ('' = <kitchen name>.png)")
+    out: str = option("", "PNG path ('' = <kitchen name>.png, in the current folder)")
     resolution: int = option(256, "image side in pixels")
     yaw: int = option(-1, "yaw index 0-3, 90° apart (-1 = the kitchen's start yaw)")
     pitch: int = option(1, "pitch index 0-3: -30°, 0° (level), 30°, 60° (positive looks down)")
@@ -35,7 +37,37 @@ def main(argv: list[str]) -> int:
                    what="loading JAX, then the kitchen")
 
 
+def check_args(a: dict) -> str:
+    """The checks that need no kitchen, before JAX loads and the kitchen builds (UserError, one
+    line); returns ``out``."""
+    if not -1 <= a["yaw"] <= 3:
+        raise UserError(f"yaw={a['yaw']}: allowed 0..3, or -1 for the kitchen's start yaw")
+    if not 0 <= a["pitch"] <= 3:
+        raise UserError(f"pitch={a['pitch']}: allowed 0..3")
+    if a["cell"] < -1:
+        raise UserError(f"cell={a['cell']}: a navigable-cell index >= 0, or -1 for the start cell")
+    out = a["out"]
+    if out and (os.path.isdir(out) or not out.lower().endswith(".png")):
+        raise UserError(f"out={out!r}: give a .png file path (the view is saved as a PNG)")
+    folder = os.path.dirname(out) or "."
+    if not os.path.isdir(folder):
+        raise UserError(f"cannot write out={out!r}: folder {folder!r} does not exist")
+    check_writable(folder, f"out={out!r}")
+    return out  # '' = <the kitchen's name>.png, once the kitchen is loaded
+
+
+def depth_path(out: str) -> str:
+    """``<out>-depth.png`` beside ``out``."""
+    return out[: -len(".png")] + "-depth.png"
+
+
+def _save_png(image, path: str) -> None:
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        image.save(tmp, format="PNG")
+
+
 def _run(a: dict) -> None:
+    out = check_args(a)
     # deferred: JAX and the renderer load after the first line (the command's one late import)
     import jax
     import numpy as np
@@ -53,11 +85,11 @@ def _run(a: dict) -> None:
         yaw = k.start_yaw if a["yaw"] < 0 else a["yaw"]
         placement = None if a["seed"] < 0 else sample_placement(jax.random.PRNGKey(a["seed"]), len(scene.slots))
         frame = render(scene, cell, yaw, a["pitch"], placement, cached=False)
-    out = a["out"] or f"{k.name}.png"
-    Image.fromarray(frame.rgb).save(out)
+    out = out or f"{k.name}.png"
+    _save_png(Image.fromarray(frame.rgb), out)
     if a["depth"]:
         d = np.clip(frame.depth / 5.0, 0, 1)
-        Image.fromarray((255 * (1 - d)).astype(np.uint8)).save(out.rsplit(".", 1)[0] + "-depth.png")
+        _save_png(Image.fromarray((255 * (1 - d)).astype(np.uint8)), depth_path(out))
     print(f"wrote {out} ({k.name}, cell {cell}, yaw {yaw}, pitch {a['pitch']}, {a['resolution']} px; "
           f"navigable {k.navigable_area:.2f} m², {len(scene.slots)} slots)")
 

@@ -505,3 +505,50 @@ def test_kitchens_of_one_size_class_share_the_build_compiles():
     assert len(a.kitchen.candidate_slots) != len(b.kitchen.candidate_slots)
     assert scene_lib._render_block._cache_size() - before[0] <= 1
     assert visibility._occlusion._cache_size() - before[1] <= 1
+
+
+# ----------------------------------------------------------------------------- the view command
+def test_view_command_writes_the_frame_the_agent_sees(scenes, tmp_path, capsys):
+    """``python -m gtajax.view`` (the README's first command), in process: its PNG is the
+    kitchen's start pose with seed 3's objects as the env's pose cache composites it, its depth
+    PNG the depth's grey levels (0 m white, 5 m and beyond black), and nothing else is left in
+    the folder (the writes are atomic)."""
+    from PIL import Image
+
+    from gtajax.view import main
+    from gtajax.world.placement import sample_placement
+
+    out = tmp_path / "v.png"
+    assert main(["kitchen=kitchen_06", "resolution=16", "seed=3", "depth=true", f"out={out}"]) == 0
+    assert f"wrote {out} (kitchen_06" in capsys.readouterr().out
+    s = scenes("kitchen_06", 16)
+    k = s.kitchen
+    f = render(s, k.start_cell, k.start_yaw, 1, placement=sample_placement(jax.random.PRNGKey(3), len(s.slots)))
+    assert (np.asarray(f.classes) >= objects.OBJECT_CLASS_BASE).sum() >= 3  # seed 3's objects are in view
+    rgb = np.asarray(Image.open(out))
+    assert rgb.shape == (16, 16, 3)
+    np.testing.assert_array_equal(rgb, np.asarray(f.rgb))
+    grey = (255 * (1 - np.clip(np.asarray(f.depth) / 5.0, 0, 1))).astype(np.uint8)
+    np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "v-depth.png")), grey)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v-depth.png", "v.png"]
+
+
+@pytest.mark.parametrize("args,words", [
+    (["yaw=4"], ["yaw=4", "0..3"]), (["yaw=-2"], ["yaw=-2"]), (["pitch=-1"], ["pitch=-1", "0..3"]),
+    (["cell=-2"], ["cell=-2", "-1"]), (["out={tmp}/v.jpg"], ["v.jpg", ".png"]), (["out={tmp}"], [".png"]),
+    (["out={tmp}/nope/v.png"], ["nope", "does not exist"]),
+])
+def test_view_command_refuses_bad_input_before_the_build(args, words, tmp_path, capsys, monkeypatch):
+    """One line naming the value, exit 2, and no kitchen built first (the old command built for
+    seconds, then failed on the path)."""
+    import gtajax.scene
+    from gtajax.view import main
+
+    monkeypatch.setattr(gtajax.scene, "build_scene", lambda *a, **kw: pytest.fail("the kitchen was built"))
+    with pytest.raises(SystemExit) as exit_:
+        main(["kitchen=kitchen_06", "resolution=16"] + [a.format(tmp=tmp_path) for a in args])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert exit_.value.code == 2 and len(err) == 1 and err[0].startswith("error: "), err
+    for w in words:
+        assert w in err[0], err[0]
+    assert list(tmp_path.iterdir()) == []
