@@ -240,8 +240,9 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     """The env's cost against this machine's limits at ``batch`` envs (issue 25): FLOPs and bytes
     per env step of the compiled scan (XLA's cost analysis, loop bodies × trip counts:
     ``benchmarks/xla_cost.py``; under ``shard_map`` one device's program, × devices), per pixel,
-    and the fractions of the measured matmul FLOP rate and stream bandwidth that ``sps`` steps/s
-    reach.  XLA's "bytes accessed" counts every post-fusion op's operands and result and ignores
+    and the fractions of the measured element-wise and matmul FLOP rates and of the stream
+    bandwidth that ``sps`` steps/s reach (the element-wise rate, ``bench_machine``'s chain in
+    cache, is the ceiling of code like the step's; the matmul rate one it cannot reach).  XLA's "bytes accessed" counts every post-fusion op's operands and result and ignores
     caches: an upper bound on the traffic, whose fraction may exceed 1 when the working set stays
     in cache."""
     from benchmarks.bench_machine import measure
@@ -267,8 +268,9 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     return {"batch": batch, "devices": nd, "steps_per_s": sps, "flops_per_step": flops, "bytes_per_step": nbytes,
             "flops_per_pixel": flops / pixels, "bytes_per_pixel": nbytes / pixels,
             "loop_aware": cost["loop_aware"], "matmul_gflops": m["matmul_gflops"],
-            "memory_gb_per_s": m["memory_gb_per_s"], "gflops_achieved": gflops,
-            "flop_fraction": gflops / m["matmul_gflops"], "gb_per_s_achieved": gbs,
+            "elementwise_gflops": m["elementwise_gflops"], "memory_gb_per_s": m["memory_gb_per_s"],
+            "gflops_achieved": gflops, "flop_fraction": gflops / m["matmul_gflops"],
+            "elementwise_fraction": gflops / m["elementwise_gflops"], "gb_per_s_achieved": gbs,
             "bytes_fraction": gbs / m["memory_gb_per_s"]}
 
 
@@ -516,6 +518,7 @@ def _reference_and_limits(env, cfg, result: dict, jax_rows: list[dict], quick: b
     print(f"the limit at {lim['batch']} envs: {lim['flops_per_step'] / 1e3:,.0f} kFLOP and {lim['bytes_per_step'] / 1e3:,.0f} kB "
           f"(XLA's bytes accessed) per step = {lim['flops_per_pixel']:,.0f} FLOP / {lim['bytes_per_pixel']:,.0f} B per "
           f"pixel; at {lim['steps_per_s']:,.0f} steps/s {lim['gflops_achieved']:.1f} GFLOP/s = "
+          f"{100 * lim['elementwise_fraction']:.0f} % of the element-wise rate ({lim['elementwise_gflops']:.0f}), "
           f"{100 * lim['flop_fraction']:.1f} % of the matmul peak ({lim['matmul_gflops']:.0f}), "
           f"{lim['gb_per_s_achieved']:.1f} GB/s = {100 * lim['bytes_fraction']:.0f} % of the stream bandwidth "
           f"({lim['memory_gb_per_s']:.1f})", flush=True)

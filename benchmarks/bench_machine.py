@@ -2,7 +2,13 @@
 
 - matmul GFLOP/s: ``jnp.dot`` of two ``n × n`` float32 matrices (2n³ flops), jitted;
 - memory GB/s: a jitted elementwise ``x + 1`` over a large float32 array (reads and writes
-  every byte once: 2 · nbytes per call).
+  every byte once: 2 · nbytes per call);
+- elementwise GFLOP/s: the ceiling of code like the env step's (compares, multiply-adds and
+  selects XLA fuses into one loop, no matmul): a chain of :data:`CHAIN` links
+  ``where(v > 0.5, v·a + b, v·c − d)`` (6 operations per element, as XLA's cost analysis counts
+  them) over a float32 array that stays in cache (:data:`ELEMENTWISE_COUNT` elements per device),
+  run :data:`ELEMENTWISE_LOOPS` times in a ``fori_loop``.  The matmul rate is a ceiling no
+  element-wise program reaches (here about 4× this one), so the env's FLOPs are held against this.
 
 With several (e.g. fake CPU) devices, :func:`measure` can split the work over them (the rows of
 the first matrix and the streamed array sharded over a 1-D mesh), so the ceiling is that of
@@ -21,8 +27,28 @@ from benchmarks.common import ensure_hugepages, machine, timeit, write_json
 from gtajax.cli import option, run_cli
 
 
+CHAIN = 32  # links of the element-wise chain, one fusion
+ELEMENTWISE_COUNT = 1 << 16  # float32 elements per device: 256 KB, in cache
+ELEMENTWISE_LOOPS = 64
+OPS_PER_LINK = 6  # compare, 2 multiplies, 2 adds, select
+
+
+def elementwise_chain(v):
+    """The element-wise ceiling's kernel: :data:`ELEMENTWISE_LOOPS` × :data:`CHAIN` links."""
+    import jax
+    import jax.numpy as jnp
+
+    def links(_, u):
+        for _ in range(CHAIN):
+            u = jnp.where(u > 0.5, u * 0.999 + 0.001, u * 1.001 - 0.0005)
+        return u
+
+    return jax.lax.fori_loop(0, ELEMENTWISE_LOOPS, links, v)
+
+
 def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) -> dict:
-    """``{matmul_n, matmul_gflops, memory_mb, memory_gb_per_s, ceiling_devices}``; writes nothing.
+    """``{matmul_n, matmul_gflops, memory_mb, memory_gb_per_s, elementwise_gflops,
+    ceiling_devices}``; writes nothing.
 
     ``devices``: a list of devices to split the work over (None: the default device only)."""
     import jax
@@ -56,17 +82,24 @@ def measure(n: int = 2048, mem_mb: int = 512, repeats: int = 5, devices=None) ->
     inc(x).block_until_ready()
     sec_m = timeit(lambda: inc(x).block_until_ready(), repeats)
     gbs = 2 * x.nbytes / sec_m / 1e9
+
+    e = put(jnp.linspace(0.0, 1.0, ELEMENTWISE_COUNT * max(len(devices), 1), dtype=jnp.float32), rows)
+    chain = jax.jit(elementwise_chain)
+    chain(e).block_until_ready()
+    sec_e = timeit(lambda: chain(e).block_until_ready(), repeats)
+    ew = OPS_PER_LINK * CHAIN * ELEMENTWISE_LOOPS * e.size / sec_e / 1e9
     return {"matmul_n": n, "matmul_gflops": gflops, "memory_mb": mem_mb, "memory_gb_per_s": gbs,
-            "ceiling_devices": max(len(devices), 1)}
+            "elementwise_gflops": ew, "ceiling_devices": max(len(devices), 1)}
 
 
 def run(n: int = 2048, mem_mb: int = 512, repeats: int = 5, out_dir=None) -> dict:
     m = measure(n, mem_mb, repeats)
     payload = {"benchmark": "machine", "matmul_n": m["matmul_n"], "matmul_gflops": m["matmul_gflops"],
-               "memory_mb": mem_mb, "memory_gb_per_s": m["memory_gb_per_s"], "machine": machine()}
+               "memory_mb": mem_mb, "memory_gb_per_s": m["memory_gb_per_s"],
+               "elementwise_gflops": m["elementwise_gflops"], "machine": machine()}
     write_json("machine.json", payload, out_dir)
     print(f"matmul {n}×{n} f32: {m['matmul_gflops']:.1f} GFLOP/s;  elementwise stream {mem_mb} MB: "
-          f"{m['memory_gb_per_s']:.1f} GB/s")
+          f"{m['memory_gb_per_s']:.1f} GB/s;  elementwise chain in cache: {m['elementwise_gflops']:.1f} GFLOP/s")
     return payload
 
 

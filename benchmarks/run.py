@@ -5,7 +5,7 @@ huge-page re-exec), writing its JSON under ``out`` (default ``benchmarks/results
 ``summary.json`` with the headline figures and the settings they were measured at, and prints a
 table.  ``quick=true`` runs each benchmark's smoke size (minutes; numbers not meaningful).
 
-Benchmarks: machine (matmul GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
+Benchmarks: machine (matmul and element-wise GFLOP/s, memory GB/s), peers (navix, xminigrid), env (gtajax's step,
 gymnasium vector env, NumPy reference), render (cached/direct frames/s), train (PPO end to end),
 startup (``python -m gtajax.train`` cold and warm to its first update, ``gymnasium.make``).
 
@@ -151,6 +151,7 @@ def summarize(out: Path) -> dict:
     if mach:
         s["machine_matmul_gflops"] = mach.get("matmul_gflops")
         s["machine_memory_gb_per_s"] = mach.get("memory_gb_per_s")
+        s["machine_elementwise_gflops"] = mach.get("elementwise_gflops")
     if env or train:
         s["scaling"] = scaling(env, train, train_1dev, mach)
     return s
@@ -173,7 +174,10 @@ def _scaling_lines(sc: dict) -> str:
     if sc.get("env_limits"):
         e = sc["env_limits"]
         lines.append(f"env at {e['batch']} envs: {e['flops_per_pixel']:.0f} FLOP and {e['bytes_per_pixel']:.0f} B "
-                     f"(XLA's bytes accessed) per pixel; {100 * e['flop_fraction']:.1f} % of the matmul peak, "
+                     f"(XLA's bytes accessed) per pixel; "
+                     + (f"{100 * e['elementwise_fraction']:.0f} % of the element-wise rate, "
+                        if e.get("elementwise_fraction") else "")
+                     + f"{100 * e['flop_fraction']:.1f} % of the matmul peak, "
                      f"{100 * e['bytes_fraction']:.0f} % of the stream bandwidth")
     if "env_bytes_fraction" in sc:
         eb = sc.get("env_bytes_fraction")
@@ -222,7 +226,9 @@ def headline(out: Path) -> str:
     if lim:
         rows.append(("env cost per step at 4096 envs (XLA cost analysis)",
                      f"{f(lim.get('flops_per_pixel'), ',.0f')} FLOP and {f(lim.get('bytes_per_pixel'), ',.0f')} B accessed per pixel: "
-                     f"{f(100 * lim['flop_fraction'] if lim.get('flop_fraction') else None, '.0f')} % of the matmul rate, "
+                     + (f"{f(100 * lim['elementwise_fraction'], '.0f')} % of the element-wise rate, "
+                        if lim.get("elementwise_fraction") else "")
+                     + f"{f(100 * lim['flop_fraction'] if lim.get('flop_fraction') else None, '.0f')} % of the matmul rate, "
                      f"{f(100 * lim['bytes_fraction'] if lim.get('bytes_fraction') else None, '.0f')} % of the "
                      "stream bandwidth (bytes ignore caches)", "the gap as a number"))
     if s.get("speedup_vs_numpy"):
@@ -251,8 +257,10 @@ def headline(out: Path) -> str:
         rows.append(("`gymnasium.make` / + `reset`, one env, warm caches", f"{s.get('gym_make_s')} s / "
                      f"{s.get('gym_make_reset_s')} s", "make ≤ 5 s"))
     if s.get("machine_matmul_gflops"):
-        rows.append(("this machine (bench_machine)", f"matmul {f(s['machine_matmul_gflops'], '.0f')} GFLOP/s, stream "
-                     f"{f(s.get('machine_memory_gb_per_s'), '.1f')} GB/s", ""))
+        rows.append(("this machine (bench_machine)", f"matmul {f(s['machine_matmul_gflops'], '.0f')} GFLOP/s, "
+                     + (f"element-wise {f(s['machine_elementwise_gflops'], '.0f')} GFLOP/s, "
+                        if s.get("machine_elementwise_gflops") else "")
+                     + f"stream {f(s.get('machine_memory_gb_per_s'), '.1f')} GB/s", ""))
     lines = ["| what | figure | target |", "| --- | --- | --- |"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines)

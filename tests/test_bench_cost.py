@@ -61,3 +61,16 @@ def test_cost_dict_accepts_dict_list_and_none():
     assert cost_dict([{"flops": 1.0, "bytes accessed": 3.0}, {"flops": 2.0}]) == \
         {"flops": 3.0, "bytes accessed": 3.0, "transcendentals": 0.0}
     assert cost_dict(None)["flops"] == 0.0
+
+
+def test_the_elementwise_ceiling_counts_its_flops_as_xla_does():
+    """bench_machine's element-wise GFLOP/s divides OPS_PER_LINK operations per element and link
+    by the time: the count XLA's cost analysis gives the kernel (loop-aware), so the env's FLOPs
+    (counted by XLA) and this ceiling are in the same units."""
+    from benchmarks import bench_machine as bm
+
+    v = jnp.linspace(0.0, 1.0, 1024, dtype=jnp.float32)
+    got = program_cost(jax.jit(bm.elementwise_chain).lower(v).compile())
+    assert got["loop_aware"]
+    chain = bm.OPS_PER_LINK * bm.CHAIN * bm.ELEMENTWISE_LOOPS * v.size
+    assert chain <= got["flops"] <= chain + 3 * bm.ELEMENTWISE_LOOPS  # + the fori_loop's counter and test

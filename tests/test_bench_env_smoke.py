@@ -55,8 +55,10 @@ def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
     assert r["peak_rss_mb"] > 0 and r["bank_build_s"] > 0
     lim = r["limits"]  # the cost against the machine's ceilings, at the largest batch (quick)
     assert lim["batch"] == max(cfg["batches"]) and lim["loop_aware"] is True
-    for k in ("flops_per_step", "bytes_per_step", "matmul_gflops", "memory_gb_per_s", "flop_fraction"):
+    for k in ("flops_per_step", "bytes_per_step", "matmul_gflops", "memory_gb_per_s", "flop_fraction",
+              "elementwise_gflops", "elementwise_fraction"):
         assert _positive(lim[k]), k
+    assert math.isclose(lim["elementwise_fraction"], lim["gflops_achieved"] / lim["elementwise_gflops"])
     assert math.isclose(lim["flops_per_pixel"], lim["flops_per_step"] / cfg["resolution"] ** 2)
     # the stored observation: packed uint32 pixels + target (int32), teacher (bool), previous action (int32)
     assert r["obs_bytes_per_step"] == cfg["resolution"] ** 2 * 4 + 4 + 1 + 4
