@@ -242,9 +242,9 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     ``benchmarks/xla_cost.py``; under ``shard_map`` one device's program, × devices), per pixel,
     and the fractions of the measured element-wise and matmul FLOP rates and of the stream
     bandwidth that ``sps`` steps/s reach (the element-wise rate, ``bench_machine``'s chain in
-    cache, is the ceiling of code like the step's; the matmul rate one it cannot reach).  XLA's "bytes accessed" counts every post-fusion op's operands and result and ignores
-    caches: an upper bound on the traffic, whose fraction may exceed 1 when the working set stays
-    in cache."""
+    cache, is the ceiling of code like the step's; the matmul rate one it cannot reach).  XLA's
+    "bytes accessed" counts every post-fusion op's operands and result and ignores caches: an
+    upper bound on the traffic, whose fraction may exceed 1 when the working set stays in cache."""
     from benchmarks.bench_machine import measure
     from benchmarks.xla_cost import program_cost
 
