@@ -256,7 +256,7 @@ def test_replay_of_a_trained_run(runs, tmp_path):
     log = rrd.texts("/episode_0/actions")
     assert log[-1].startswith("end: success=")  # one line per step, then the episode's end
     assert 1 <= len(log) - 1 <= 20 and log[0].startswith("1 ")  # at most max_steps steps
-    assert "1 episodes in kitchen_06" in r.stdout
+    assert "1 episode in kitchen_06" in r.stdout
 
 
 def test_replay_stop_sharpness(runs, loaded, tmp_path):

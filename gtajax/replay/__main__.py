@@ -94,7 +94,7 @@ def _episodes(a: dict) -> str:
     rows = record.record_replay(env, policy, out, a["episodes"], a["seed"])
     sr = np.mean([r["success"] for r in rows])
     spl = np.mean([r["spl"] for r in rows])
-    print(f"wrote {out} ({os.path.getsize(out) / 1e6:.2f} MB): {len(rows)} episodes in {env.scenes[0].name}, "
+    print(f"wrote {out} ({os.path.getsize(out) / 1e6:.2f} MB): {len(rows)} episode{'' if len(rows) == 1 else 's'} in {env.scenes[0].name}, "
           f"SR {sr:.2f}, SPL {spl:.3f}, asks {sum(r['asks'] for r in rows)}")
     return out
 
