@@ -7,6 +7,13 @@ episodes and seeds, with the Ask's probability given to the other actions. The S
 the gated Stop is kept, and the navigation actions keep their ratios (:func:`ask_masked`)::
 
     python -m experiments.ask_masked run=<folder> episodes=100 splits=both_seen teacher=absent out=<report.json>
+    python -m experiments.ask_masked flag=present run=<folder> episodes=100 splits=both_seen teacher=absent out=<report.json>
+
+``flag=present`` also tells the policy that the teacher is there where it is not (its
+``teacher_present`` input set to 1, the Ask still taken out where the teacher is absent, so no
+Ask is ever answered and the feedback mask stays shut): the agent's teacher-present mode, made
+to search without the teacher's answers.  ``flag=as_seen`` (the default) leaves the input as the
+env gives it.
 
 It is not an evaluation of the paper's protocol (the agent is changed), so its report is not
 archived beside the tables'.
@@ -33,20 +40,40 @@ def ask_masked(logits, teacher_present):
     return jnp.where(jnp.asarray(teacher_present, bool)[:, None], logits, fixed)
 
 
-def main(argv=None) -> int:
-    from gtajax.evaluate.__main__ import main as evaluate
-    from gtajax.learn import agent
+FLAGS = ("as_seen", "present")
 
-    policy_act = agent.act
 
-    def act(params, pcfg, cobs, embeddings, hidden, reset, noise=None):  # agent.act, its action re-drawn
-        _, logits, value, hidden, percept = policy_act(params, pcfg, cobs, embeddings, hidden, reset, noise)
-        logits = ask_masked(logits, cobs["teacher_present"])
+def masked_act(policy_act, flag: str = "as_seen"):
+    """``agent.act`` with its action re-drawn from :func:`ask_masked` logits, the Ask taken out
+    where the teacher is truly absent; with ``flag="present"`` the policy reads
+    ``teacher_present = 1`` everywhere.  The mask's gate (the previous action was Ask and the
+    teacher is present) then never opens where the teacher is absent: no Ask is taken there."""
+    if flag not in FLAGS:
+        raise ValueError(f"flag={flag!r}; allowed: {', '.join(FLAGS)}")
+
+    def act(params, pcfg, cobs, embeddings, hidden, reset, noise=None):
+        present = cobs["teacher_present"]
+        seen = dict(cobs, teacher_present=jnp.ones_like(present)) if flag == "present" else cobs
+        _, logits, value, hidden, percept = policy_act(params, pcfg, seen, embeddings, hidden, reset, noise)
+        logits = ask_masked(logits, present)
         action = jnp.argmax(logits if noise is None else logits + noise, axis=-1).astype(jnp.int32)
         return action, logits, value, hidden, percept
 
-    agent.act = act  # this process only: the evaluator traces agent.act when it compiles
-    return evaluate(sys.argv[1:] if argv is None else argv)
+    return act
+
+
+def main(argv=None) -> int:
+    from gtajax.cli import fail
+    from gtajax.evaluate.__main__ import main as evaluate
+    from gtajax.learn import agent
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    flags = [a.split("=", 1)[1] for a in argv if a.startswith("flag=")]
+    flag = flags[-1] if flags else "as_seen"
+    if flag not in FLAGS:
+        fail(f"flag={flag!r}; allowed: {', '.join(FLAGS)}")
+    agent.act = masked_act(agent.act, flag)  # this process only: the evaluator traces agent.act when it compiles
+    return evaluate([a for a in argv if not a.startswith("flag=")])
 
 
 if __name__ == "__main__":
