@@ -68,6 +68,10 @@ def main(argv=None) -> int:
     from gtajax.learn import agent
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help") for a in argv):  # this diagnostic's own keys, then the evaluator's
+        print(__doc__.rstrip() + "\n\nflag            as_seen | present   (default as_seen)\n\n"
+              "Every other key is gtajax.evaluate's:\n")
+        return evaluate(["--help"])
     flags = [a.split("=", 1)[1] for a in argv if a.startswith("flag=")]
     flag = flags[-1] if flags else "as_seen"
     if flag not in FLAGS:

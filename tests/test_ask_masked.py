@@ -59,3 +59,14 @@ def test_masked_act_never_asks_without_the_teacher_and_flag_present_shows_it_the
     with pytest.raises(SystemExit) as e:
         main(["flag=maybe", "run=/nonexistent"])
     assert e.value.code == 2
+
+
+def test_ask_masked_help_names_its_flag_and_the_evaluators_keys(capsys):
+    from experiments.ask_masked import main
+    from gtajax.learn import agent
+
+    act = agent.act
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "flag=present" in out and "as_seen | present" in out and "python -m gtajax.evaluate" in out
+    assert agent.act is act  # help patches nothing
