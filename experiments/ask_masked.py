@@ -73,10 +73,10 @@ def main(argv=None) -> int:
               "Every other key is gtajax.evaluate's:\n")
         return evaluate(["--help"])
     flags = [a.split("=", 1)[1] for a in argv if a.startswith("flag=")]
-    flag = flags[-1] if flags else "as_seen"
-    if flag not in FLAGS:
-        fail(f"flag={flag!r}; allowed: {', '.join(FLAGS)}")
-    agent.act = masked_act(agent.act, flag)  # this process only: the evaluator traces agent.act when it compiles
+    try:  # this process only: the evaluator traces agent.act when it compiles
+        agent.act = masked_act(agent.act, flags[-1] if flags else "as_seen")
+    except ValueError as e:  # a flag outside FLAGS: one line
+        fail(str(e))
     return evaluate([a for a in argv if not a.startswith("flag=")])
 
 

@@ -103,7 +103,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if cfg.curriculum not in CURRICULA:
         raise ConfigError(f"unknown curriculum {cfg.curriculum!r}; allowed: {', '.join(CURRICULA)}")
     for name in ("total_steps", "num_envs", "num_steps", "num_minibatches", "update_epochs",
-                 "checkpoint_every", "log_every", "gru_size", "max_episode_steps"):
+                 "checkpoint_every", "log_every", "gru_size", "max_episode_steps", "target_proj",
+                 "feedback_proj", "perception_merge"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v <= 0:
             raise ConfigError(f"{name} must be a positive integer, got {v!r}")
@@ -115,9 +116,6 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     if not (isinstance(cfg.resolution, int) and cfg.resolution > 0 and cfg.resolution % 8 == 0):
         raise ConfigError(f"resolution must be a positive multiple of 8 (the frozen encoder's 4x4 patches, "
                           f"then the 2x2 merge), got {cfg.resolution!r}")
-    for name in ("target_proj", "feedback_proj", "perception_merge"):
-        if not getattr(cfg, name) > 0:
-            raise ConfigError(f"{name} must be a positive integer, got {getattr(cfg, name)!r}")
     # coefficients of a loss term: a negative one would train the network away from its target
     for name in ("vf_coef", "ent_coef", "stop_aux_coef", "reward_shaping"):
         if getattr(cfg, name) < 0:
