@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gtajax.render import camera
-from gtajax.render.objects import RayTables, compose, subpixel_label
+from gtajax.render import culling
+from gtajax.render.objects import RayTables, compose, compose_scalars, object_scalars, subpixel_label, subpixel_pixel
 from gtajax.render.packed import fenced, pack_frame
 from gtajax.render.shading import unpack_class, unpack_rgb
 from gtajax.render.static import pose_rays, render_rays
@@ -77,20 +78,83 @@ def packed_view(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, placement
     as packed pixels (``gtajax.render.packed``), uint32 [H, W]; with ``with_classes`` also the
     semantic classes, uint8 [H, W].
 
-    The whole frame is one fenced computation (:func:`gtajax.render.packed.fenced`): the gather
+    One frame is one fenced computation (:func:`gtajax.render.packed.fenced`): the gather
     from the cache fuses into the pixel pass, the pass writes its result in place, and consumers
     read the buffer instead of re-running the ray–box chain (docs/choices.md, "Measured
-    reasons")."""
+    reasons").  Under ``vmap`` the batch's pass skips, frame by frame, the objects that cannot
+    show (``gtajax.render.culling``), with the same pixels."""
+    return _view(resolution, with_classes)(cache_rgbc, cache_depth, (pose, cam, yaw, pitch, slots, placement, target))
 
-    def body(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target):
-        tables = ray_tables(resolution)
-        rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
-        rgbc, depth, _, _ = compose_objects(tables, rgbc, depth, cam, yaw, pitch, slots, placement)
-        mask = target_mask(tables, rgbc, depth, cam, yaw, pitch, slots, placement, target)
-        px = pack_frame(rgbc, depth, mask)
-        return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
 
-    return fenced(body)(pose, cache_rgbc, cache_depth, cam, yaw, pitch, slots, placement, target)
+def _view_scalars(tables, cam, yaw, pitch, slots, placement: Placement, target):
+    """(the seven boxes' scalars [NUM_SCALARS, 7], the target's [NUM_SCALARS], its class)."""
+    lo, hi = object_boxes(slots, placement)
+    cls = jnp.asarray(objects.OBJECT_CLASS_IDS)
+    sc = object_scalars(tables, cam, yaw, pitch, lo, hi, object_colours(placement), cls)
+    return sc, sc[:, target], cls[target]
+
+
+def _view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls):
+    """One frame's pixels from its boxes' scalars ``sc`` [NUM_SCALARS, k] (any k of them, composed
+    in column order) and the target's: the target's mask is its class in the composed frame plus
+    its subpixel label (:func:`target_mask`)."""
+    rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+    if sc.shape[1]:
+        rgbc, depth = compose_scalars(tables, rgbc, depth, pitch, sc)
+    mask = ((rgbc >> 24).astype(jnp.int32) == target_cls) | subpixel_pixel(tables, depth, target_sc)
+    px = pack_frame(rgbc, depth, mask)
+    return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
+
+
+@functools.lru_cache(maxsize=16)
+def _view(resolution: int, with_classes: bool):
+    """``(cache_rgbc, cache_depth, per_frame) → frame``: the fenced per-frame path, whose batch
+    rule is :func:`_culled` (the per-frame arguments broadcast to the batch)."""
+    tables = ray_tables(resolution)
+    pixels = functools.partial(_view_pixels, tables, resolution, with_classes)
+
+    def one(cache_rgbc, cache_depth, per_frame):
+        pose, cam, yaw, pitch, slots, placement, target = per_frame
+        sc, target_sc, target_cls = _view_scalars(tables, cam, yaw, pitch, slots, placement, target)
+        return pixels(cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls)
+
+    single = fenced(one)
+    batch = culling.flat_batched(functools.partial(_culled, tables, pixels))
+
+    @jax.custom_batching.custom_vmap
+    def view(cache_rgbc, cache_depth, per_frame):
+        return single(cache_rgbc, cache_depth, per_frame)
+
+    @view.def_vmap
+    def _rule(axis_size, in_batched, cache_rgbc, cache_depth, per_frame):
+        if in_batched[0] or in_batched[1]:  # a batch of caches: the per-frame path, vmapped
+            out = jax.vmap(single, in_axes=(0 if in_batched[0] else None, 0 if in_batched[1] else None, 0))(
+                cache_rgbc, cache_depth, _broadcast(per_frame, in_batched[2], axis_size))
+        else:
+            out = batch((cache_rgbc, cache_depth), _broadcast(per_frame, in_batched[2], axis_size))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return view
+
+
+def _broadcast(tree, batched, size):
+    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (size,) + jnp.shape(x)), tree, batched)
+
+
+def _culled(tables, pixels, shared, per_frame):
+    """A batch of frames (every ``per_frame`` leaf [B, …]) by ``gtajax.render.culling``."""
+    cache_rgbc, cache_depth = shared
+    pose, cam, yaw, pitch, slots, placement, target = per_frame
+    sc, target_sc, target_cls = jax.vmap(functools.partial(_view_scalars, tables))(cam, yaw, pitch, slots,
+                                                                                   placement, target)
+    show = jax.vmap(functools.partial(culling.can_show, tables))(pitch, sc)
+    out_like = jax.eval_shape(pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0], target_sc[0], target_cls[0])
+
+    def chunk(shared, frame, sc):
+        pose, pitch, target_sc, target_cls = frame
+        return jax.vmap(pixels, in_axes=(None, None, 0, 0, 0, 0, 0))(*shared, pose, pitch, sc, target_sc, target_cls)
+
+    return culling.culled_frames(chunk, show, sc, (pose, pitch, target_sc, target_cls), shared, out_like)
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cached"))

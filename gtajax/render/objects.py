@@ -253,9 +253,15 @@ def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
     (``depth`` is the final frame's).  Pixel-centre hits can miss such a box entirely (an apple 3 m
     away is half a pixel at 32 px); with this pixel added, its object mask is never empty while it
     is in view.  The box goes through :func:`object_scalars` for its fence; a few ops per pixel."""
-    n = tables.resolution
     zero = jnp.zeros((1,), jnp.int32)
     s = object_scalars(tables, cam, yaw, pitch, lo[None], hi[None], jnp.zeros((1, 3), jnp.int32), zero)[:, 0]
+    return subpixel_pixel(tables, depth, s)
+
+
+def subpixel_pixel(tables: RayTables, depth, s):
+    """:func:`subpixel_label` from the box's scalars ``s`` [NUM_SCALARS] (its projected rectangle,
+    nearest depth and SMALL flag; its colours do not matter)."""
+    n = tables.resolution
     r = jnp.where(s[SMALL] > 0, jnp.floor((s[V0] + s[V1]) / 2).astype(jnp.int32), -1)
     c = jnp.floor((s[U0] + s[U1]) / 2).astype(jnp.int32)
     idx = jnp.arange(n, dtype=jnp.int32)

@@ -1,0 +1,154 @@
+"""A batch of frames whose pixel pass skips the objects that cannot show (docs/design.md §2).
+
+The pixel pass costs 14 operations per box and pixel (:func:`gtajax.render.objects.compose_scalars`)
+for each of the seven objects, but from a random pose fewer than two of them can be in the
+frame on average (1.9 at 32 px in kitchen_01; 27 % of poses see none, 0.8 % all seven).  A
+per-frame test cannot skip work under ``vmap``: every frame of the batch runs the same seven
+passes.  So the batch is scheduled as a whole:
+
+1. every frame's object scalars and which of its objects :func:`can_show` (a conservative test on
+   the box's projected corners);
+2. each frame's showable objects moved first, in their order (:func:`showable_first`) — the pass
+   composes in order and a tie (equal depth, equal anti-aliasing coverage) keeps the earlier box,
+   so the order is what keeps the pixels bit-identical;
+3. the frames in ascending order of that count (a stable counting sort, :func:`ascending`), in
+   chunks; each chunk's pass composes as many objects as its last frame, the largest count in
+   the chunk, can show (a ``lax.switch`` over 0 … 7 objects), and its frames are scattered back to
+   their places in the batch.
+
+Objects past a frame's count in its chunk cannot show, so they change no pixel: the frames are the
+per-frame path's, bit for bit (``tests/test_render.py``).  :func:`flat_batched` keeps this
+working under nested ``vmap`` by flattening the batch axes into one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from gtajax.render.objects import F_HI, F_LO, U0, U1, V0, V1, Y_HI, Y_LO, Z_MIN, _HIDDEN_Y
+
+NEAR = 0.05  # metres: corners nearer than this are clamped when projected (objects._projected_rect)
+BEHIND = 0.01  # metres: a box wholly this far behind the camera plane is behind every ray
+MAX_CHUNK = 128  # frames per chunk of the sorted batch
+CHUNKS = 16  # chunks a batch is cut into, at least (smaller chunks for small batches)
+
+
+def can_show(tables, pitch, sc):
+    """bool [O]: whether each box of ``sc`` (:func:`gtajax.render.objects.object_scalars`,
+    [NUM_SCALARS, O]) may change a pixel of the frame.  False only where it provably cannot:
+    a hidden box; a box wholly behind the camera plane (a ray's parameter is its planar depth,
+    so a ray meets nothing behind the camera); a box wholly in front of the near clamp whose
+    projected corners' bounding rectangle misses the image (a box projects inside its corners'
+    hull, and both a pixel-centre hit and the anti-aliasing coverage need the rectangle to
+    reach the pixel)."""
+    n = tables.resolution
+    th = jnp.asarray(tables.pitch)[pitch]
+    ct, st = jnp.cos(th), jnp.sin(th)
+    z_max = functools.reduce(jnp.maximum, [ct * sc[f] - st * sc[y] for f in (F_LO, F_HI) for y in (Y_LO, Y_HI)])
+    rect = (sc[U1] >= 0) & (sc[U0] <= n) & (sc[V1] >= 0) & (sc[V0] <= n)
+    return (sc[Y_LO] < _HIDDEN_Y / 2) & (z_max >= -BEHIND) & ((sc[Z_MIN] <= NEAR) | rect)
+
+
+def showable_first(show, sc):
+    """(sc with every frame's showable boxes first, both groups in their order; count [B]):
+    ``show`` bool [B, O], ``sc`` [B, R, O].  Selects, not a sort: O is small."""
+    o = show.shape[1]
+    before = jnp.cumsum(show, axis=1)  # showable boxes up to and including each
+    count = before[:, -1]
+    k = jnp.arange(o)[None, :]
+    place = jnp.where(show, before - 1, count[:, None] + k - before)  # [B, O]: each box's new column
+    cols = []
+    for j in range(o):
+        col = sc[:, :, 0]
+        for i in range(1, o):
+            col = jnp.where((place[:, i] == j)[:, None], sc[:, :, i], col)
+        cols.append(col)
+    return jnp.stack(cols, axis=2), count
+
+
+def ascending(count, num_values: int):
+    """(place [B], order [B]): a stable counting sort of ``count`` (ints in 0 … num_values − 1);
+    ``order[place[b]] == b``, and ``count[order]`` ascends."""
+    b = count.shape[0]
+    onehot = count[:, None] == jnp.arange(num_values)[None, :]
+    earlier = jnp.cumsum(onehot, axis=0) - onehot  # frames before b with b's count
+    totals = onehot.sum(0)
+    start = jnp.cumsum(totals) - totals
+    place = jnp.sum(jnp.where(onehot, earlier + start[None, :], 0), axis=1).astype(jnp.int32)
+    order = jnp.zeros(b, jnp.int32).at[place].set(jnp.arange(b, dtype=jnp.int32), unique_indices=True)
+    return place, order
+
+
+def chunk_size(batch: int) -> int:
+    """Frames per chunk: a power of two, about batch / CHUNKS, at most MAX_CHUNK."""
+    c = 1
+    while c * 2 <= min(MAX_CHUNK, batch // CHUNKS):
+        c *= 2
+    return c
+
+
+def culled_frames(pixels, show, sc, per_frame, shared, out_like):
+    """The batch's frames, each composed over its showable objects only.
+
+    Args:
+      pixels: ``pixels(shared, per_frame_chunk, sc_chunk)`` → a pytree of [C, …] arrays: the
+        pass over a chunk, composing the boxes of ``sc_chunk`` [C, R, k] in column order.
+      show: bool [B, O] (:func:`can_show`); sc: [B, R, O] the boxes' scalars.
+      per_frame: pytree of [B, …] arrays the pass reads per frame; shared: its other arguments.
+      out_like: pytree of ShapeDtypeStructs of one frame's outputs.
+    """
+    b, o = show.shape
+    sc, count = showable_first(show, sc)
+    c = chunk_size(b)
+    chunks = -(-b // c)
+    # padding frames (index ≥ b) count 0, so they come first; their reads are clipped, their
+    # writes dropped
+    count = jnp.concatenate([count, jnp.zeros(chunks * c - b, count.dtype)])
+    _, order = ascending(count, o + 1)
+    largest = count[order].reshape(chunks, c)[:, -1]
+    branches = [functools.partial(_chunk, pixels, k) for k in range(o + 1)]
+
+    def one_chunk(j, out):
+        ids = jax.lax.dynamic_slice_in_dim(order, j * c, c)
+        take = lambda x: jnp.take(x, ids, axis=0, mode="clip")  # noqa: E731
+        frames = jax.lax.switch(largest[j], branches, shared, jax.tree.map(take, per_frame), take(sc))
+        return jax.tree.map(lambda a, f: a.at[ids].set(f, mode="drop", unique_indices=True), out, frames)
+
+    out = jax.tree.map(lambda s: jnp.zeros((b,) + s.shape, s.dtype), out_like)
+    return jax.lax.fori_loop(0, chunks, one_chunk, out)
+
+
+def _chunk(pixels, k, shared, per_frame, sc):
+    return pixels(shared, per_frame, sc[:, :, :k])
+
+
+def flat_batched(fn):
+    """``fn(shared, per_frame)`` (every ``per_frame`` leaf [B, …], the outputs [B, …]) as a
+    function that stays one batch under ``vmap``: the vmapped axis is folded into B (an
+    unbatched ``per_frame`` leaf is broadcast first).  A batched ``shared`` argument falls
+    back to ``jax.vmap`` of ``fn``."""
+
+    @jax.custom_batching.custom_vmap
+    def call(shared, per_frame):
+        return fn(shared, per_frame)
+
+    @call.def_vmap
+    def _rule(axis_size, in_batched, shared, per_frame):
+        shared_b, frame_b = in_batched
+        if any(jax.tree.leaves(shared_b)):
+            out = jax.vmap(fn, in_axes=(jax.tree.map(lambda x: 0 if x else None, shared_b), 0))(
+                shared, jax.tree.map(lambda x, bt: x if bt else jnp.broadcast_to(x, (axis_size,) + x.shape),
+                                     per_frame, frame_b))
+        else:
+            lead = [x.shape[1] if bt else x.shape[0] for x, bt in zip(jax.tree.leaves(per_frame),
+                                                                         jax.tree.leaves(frame_b))][0]
+            flat = jax.tree.map(
+                lambda x, bt: (x if bt else jnp.broadcast_to(x, (axis_size,) + x.shape)).reshape(
+                    (axis_size * lead,) + x.shape[(2 if bt else 1):]), per_frame, frame_b)
+            out = jax.tree.map(lambda y: y.reshape((axis_size, lead) + y.shape[1:]), call(shared, flat))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return call
