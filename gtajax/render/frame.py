@@ -86,7 +86,7 @@ def packed_view(cache_rgbc, cache_depth, pose, cam, yaw, pitch, slots, placement
     return _view(resolution, with_classes)(cache_rgbc, cache_depth, (pose, cam, yaw, pitch, slots, placement, target))
 
 
-def _view_scalars(tables, cam, yaw, pitch, slots, placement: Placement, target):
+def view_scalars(tables, cam, yaw, pitch, slots, placement: Placement, target):
     """(the seven boxes' scalars [NUM_SCALARS, 7], the target's [NUM_SCALARS], its class)."""
     lo, hi = object_boxes(slots, placement)
     cls = jnp.asarray(objects.OBJECT_CLASS_IDS)
@@ -94,7 +94,7 @@ def _view_scalars(tables, cam, yaw, pitch, slots, placement: Placement, target):
     return sc, sc[:, target], cls[target]
 
 
-def _view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls):
+def view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls):
     """One frame's pixels from its boxes' scalars ``sc`` [NUM_SCALARS, k] (any k of them, composed
     in column order) and the target's: the target's mask is its class in the composed frame plus
     its subpixel label (:func:`target_mask`)."""
@@ -111,11 +111,11 @@ def _view(resolution: int, with_classes: bool):
     """``(cache_rgbc, cache_depth, per_frame) → frame``: the fenced per-frame path, whose batch
     rule is :func:`_culled` (the per-frame arguments broadcast to the batch)."""
     tables = ray_tables(resolution)
-    pixels = functools.partial(_view_pixels, tables, resolution, with_classes)
+    pixels = functools.partial(view_pixels, tables, resolution, with_classes)
 
     def one(cache_rgbc, cache_depth, per_frame):
         pose, cam, yaw, pitch, slots, placement, target = per_frame
-        sc, target_sc, target_cls = _view_scalars(tables, cam, yaw, pitch, slots, placement, target)
+        sc, target_sc, target_cls = view_scalars(tables, cam, yaw, pitch, slots, placement, target)
         return pixels(cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls)
 
     single = fenced(one)
@@ -145,7 +145,7 @@ def _culled(tables, pixels, shared, per_frame):
     """A batch of frames (every ``per_frame`` leaf [B, …]) by ``gtajax.render.culling``."""
     cache_rgbc, cache_depth = shared
     pose, cam, yaw, pitch, slots, placement, target = per_frame
-    sc, target_sc, target_cls = jax.vmap(functools.partial(_view_scalars, tables))(cam, yaw, pitch, slots,
+    sc, target_sc, target_cls = jax.vmap(functools.partial(view_scalars, tables))(cam, yaw, pitch, slots,
                                                                                    placement, target)
     show = jax.vmap(functools.partial(culling.can_show, tables))(pitch, sc)
     out_like = jax.eval_shape(pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0], target_sc[0], target_cls[0])
