@@ -8,6 +8,7 @@ timed call each per round, so slow minutes fall on every commit alike::
 
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD                 # env steps/s, 1024 envs
     python -m benchmarks.ab_commits commits=fab8e3b,HEAD what=render batch=4096
+    python -m benchmarks.ab_commits commits=fab8e3b,HEAD batch=4096 devices=2
     python -m benchmarks.ab_commits commits=bb81b52,HEAD what=train batch=512 rounds=6
     python -m benchmarks.ab_commits commits=HEAD,HEAD what=train batch=512 overrides=;update_epochs=2
     python -m benchmarks.ab_commits commits=c31e7e0,HEAD what=identity batch=16 steps=24
@@ -25,7 +26,8 @@ separated); ``what=render``: ``benchmarks.bench_render.batched_cached(resolution
 the hot-path frame, on ``kitchen_01``; ``what=train``: one fused PPO update of
 ``gtajax.learn.trainer`` at ``TrainConfig``'s defaults with ``num_envs = batch`` (env steps per
 call = ``batch * num_steps``; ``quick``: a 16 px, 8-env, 4-step update; ``overrides=``: other
-TrainConfig keys per commit, see ``_overrides``), on one XLA device per core. ``env`` and ``render`` run on one XLA device per worker; huge-page malloc on.  Writes
+TrainConfig keys per commit, see ``_overrides``), on one XLA device per core. ``env`` and ``render`` run on one XLA device per worker (``env`` with
+``devices=N``: on N, the batch split by ``jax.shard_map`` as bench_env's headline); huge-page malloc on.  Writes
 ``benchmarks/results/ab_commits.json`` (``out=``) and prints per commit the median and best rate
 and the median of the per-round ratios to the first commit.
 """
@@ -48,6 +50,7 @@ from gtajax.cli import UserError, run_cli
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "ab_commits.json"
 DEFAULTS = {"commits": "HEAD~1,HEAD", "what": "env", "batch": 1024, "steps": 64, "resolution": 32, "rounds": 8,
+            "devices": 1,
             "kitchens": "", "overrides": "", "quick": False, "out": str(DEFAULT_OUT)}
 WHATS = ("env", "render", "train", "identity")
 QUICK = {"batch": 8, "steps": 4, "resolution": 16, "rounds": 2, "kitchens": "kitchen_06"}
@@ -60,10 +63,15 @@ a = json.loads(sys.argv[1])
 if a["what"] == "env":
     from benchmarks.bench_env import make_env, rollout_fn
     env = make_env("both_seen", tuple(k for k in a["kitchens"].split(",") if k), a["resolution"])
-    params = env.default_params()
-    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), a["batch"]), params)
-    fn = rollout_fn(env, a["steps"])
-    call = lambda r: fn(jax.random.PRNGKey(2 + r), states, params)
+    if a["devices"] > 1:  # the batch split over the devices, as bench_env's headline and the trainer
+        from benchmarks.bench_env import prepare_jax
+        timed, _ = prepare_jax(env, a["batch"], a["steps"], devices=a["devices"])
+        call = lambda r: timed(r)[1]
+    else:
+        params = env.default_params()
+        _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), a["batch"]), params)
+        fn = rollout_fn(env, a["steps"])
+        call = lambda r: fn(jax.random.PRNGKey(2 + r), states, params)
     per_call = a["batch"] * a["steps"]
 elif a["what"] == "train":
     from gtajax.learn.trainer import TrainConfig, make_train
@@ -140,6 +148,10 @@ for r, line in enumerate(sys.stdin):
 def _check(a: dict) -> dict:
     if a["what"] not in WHATS:
         raise UserError(f"what={a['what']!r}; allowed: {', '.join(WHATS)}")
+    if isinstance(a["devices"], bool) or not isinstance(a["devices"], int) or a["devices"] < 1:
+        raise UserError(f"devices={a['devices']!r}; allowed: a positive integer (XLA host devices for what=env)")
+    if a["devices"] > 1 and a["what"] != "env":
+        raise UserError(f"devices={a['devices']}: only what=env takes devices (train and identity use one per core)")
     if a["quick"]:
         a.update(QUICK)
     return a
@@ -198,10 +210,12 @@ def _run(a: dict) -> int:
     env = dict(os.environ, GTAJAX_NO_REEXEC="1")
     env.setdefault("GLIBC_TUNABLES", "glibc.malloc.hugetlb=1")
     per_worker = _overrides(a, len(commits))
-    payload = {k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick")}
-    if a["what"] in ("train", "identity"):  # PPO's update is sharded over the cores, as `python -m gtajax.train` does
+    payload = {k: a[k] for k in ("what", "batch", "steps", "resolution", "kitchens", "quick", "devices")}
+    # PPO's update is sharded over the cores, as `python -m gtajax.train` does; env with devices=N
+    n_dev = (os.cpu_count() or 1) if a["what"] in ("train", "identity") else a["devices"] if a["what"] == "env" else 1
+    if n_dev > 1:
         flags = env.get("XLA_FLAGS", "")
-        env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+        env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n_dev}".strip()
     t_start = time.time()
     with tempfile.TemporaryDirectory(prefix="gtajax-ab-") as tmp:
         trees, workers, digests = [], [], []

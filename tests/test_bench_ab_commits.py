@@ -34,7 +34,9 @@ def test_ab_commits_quick_writes_json(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,msg", [(["what=physics"], "what='physics'"), (["batches=3"], "unknown key 'batches'"),
-                                      (["commits=HEAD"], "at least two"), (["commits=nope,HEAD"], "'nope' is not a commit")])
+                                      (["commits=HEAD"], "at least two"), (["commits=nope,HEAD"], "'nope' is not a commit"),
+                                      (["devices=0"], "devices=0; allowed: a positive integer"),
+                                      (["devices=2", "what=render"], "only what=env takes devices")])
 def test_ab_commits_bad_input_is_one_line(args, msg, capsys):
     from benchmarks import ab_commits
 
