@@ -49,6 +49,8 @@ import numpy as np
 
 from gtajax.atomic import write_text
 from gtajax.cli import option, run_cli
+from gtajax.render import culling
+from gtajax.world import objects
 
 ROOT = Path(__file__).resolve().parent
 REPO = ROOT.parent
@@ -244,7 +246,11 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     bandwidth that ``sps`` steps/s reach (the element-wise rate, ``bench_machine``'s chain in
     cache, is the ceiling of code like the step's; the matmul rate one it cannot reach).  XLA's
     "bytes accessed" counts every post-fusion op's operands and result and ignores caches: an
-    upper bound on the traffic, whose fraction may exceed 1 when the working set stays in cache."""
+    upper bound on the traffic, whose fraction may exceed 1 when the working set stays in cache.
+    The frame's pass composes only the objects that can show (``gtajax.render.culling``), which
+    XLA's count cannot see: it is interpolated between the step compiled with no object and with
+    all seven, at the mean the pass composes (``objects_composed_per_frame``);
+    ``flops_per_step_all_objects`` is XLA's own count."""
     from benchmarks.bench_machine import measure
     from benchmarks.xla_cost import program_cost
 
@@ -257,21 +263,46 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
         states = jax.device_put(states, NamedSharding(mesh, P("d")))
         params = jax.device_put(params, NamedSharding(mesh, P()))
     fn = rollout_fn(env, steps, mesh)
-    cost = program_cost(fn.lower(jax.random.PRNGKey(1), states, params).compile())
+    key = jax.random.PRNGKey(1)
+    cost = program_cost(fn.lower(key, states, params).compile())
+    with culling.only_sizes((0,)):  # the same step with no object composed
+        bare = program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())
     nd = 1 if mesh is None else mesh.size
     n = batch * steps
     pixels = env.config.resolution ** 2
-    flops, nbytes = cost["flops"] * nd / n, cost["bytes accessed"] * nd / n
+    # XLA counts the culled pass's switch at its largest branch, all seven objects; the objects
+    # the pass composes are linear in its cost, so the step's FLOPs are the bare step's plus that
+    # share of the seven (bytes likewise), at the mean composed on frames after `steps` random steps
+    composed = composed_objects(env, fn(key, states, params)[0], params, nd)
+    share = composed / objects.NUM_CATEGORIES
+    flops, nbytes = ((bare[k] + share * (cost[k] - bare[k])) * nd / n for k in ("flops", "bytes accessed"))
     m = measure(n=512, mem_mb=32, repeats=2, devices=jax.devices()) if quick else \
         measure(n=2048, mem_mb=512, repeats=5, devices=jax.devices())
     gflops, gbs = flops * sps / 1e9, nbytes * sps / 1e9
     return {"batch": batch, "devices": nd, "steps_per_s": sps, "flops_per_step": flops, "bytes_per_step": nbytes,
+            "objects_composed_per_frame": composed, "flops_per_step_all_objects": cost["flops"] * nd / n,
             "flops_per_pixel": flops / pixels, "bytes_per_pixel": nbytes / pixels,
             "loop_aware": cost["loop_aware"], "matmul_gflops": m["matmul_gflops"],
             "elementwise_gflops": m["elementwise_gflops"], "memory_gb_per_s": m["memory_gb_per_s"],
             "gflops_achieved": gflops, "flop_fraction": gflops / m["matmul_gflops"],
             "elementwise_fraction": gflops / m["elementwise_gflops"], "gb_per_s_achieved": gbs,
             "bytes_fraction": gbs / m["memory_gb_per_s"]}
+
+
+def composed_objects(env, states, params, devices: int) -> float:
+    """The mean number of objects the env's culled frame pass composes per frame for ``states``
+    (``gtajax.render.culling.composed``; each device schedules its own share of the batch)."""
+    from gtajax.render.frame import ray_tables, view_scalars
+
+    b, tables = params.bank, ray_tables(env.config.resolution)
+
+    def count(st):
+        sc, _, _ = view_scalars(tables, b.cams[st.cell], st.yaw, st.pitch, b.slots[st.kitchen], st.placement, st.target)
+        return culling.can_show(tables, st.pitch, sc).sum()
+
+    counts = jax.jit(jax.vmap(count))(jax.device_get(states))
+    per_device = jnp.split(counts, devices)
+    return float(np.mean([np.asarray(culling.composed(c, objects.NUM_CATEGORIES)) for c in per_device]))
 
 
 class _MapOff:
@@ -515,7 +546,9 @@ def _reference_and_limits(env, cfg, result: dict, jax_rows: list[dict], quick: b
     big = max(jax_rows, key=lambda r: r["batch"]) if cfg["limits_batch"] is None else \
         next(r for r in jax_rows if r["batch"] == cfg["limits_batch"])
     lim = result["limits"] = limits(env, big["batch"], big["scan_steps"], nd, big["steps_per_s_median"], quick)
-    print(f"the limit at {lim['batch']} envs: {lim['flops_per_step'] / 1e3:,.0f} kFLOP and {lim['bytes_per_step'] / 1e3:,.0f} kB "
+    print(f"the limit at {lim['batch']} envs ({lim['objects_composed_per_frame']:.2f} objects composed per frame; "
+          f"all seven: {lim['flops_per_step_all_objects'] / 1e3:,.0f} kFLOP): "
+          f"{lim['flops_per_step'] / 1e3:,.0f} kFLOP and {lim['bytes_per_step'] / 1e3:,.0f} kB "
           f"(XLA's bytes accessed) per step = {lim['flops_per_pixel']:,.0f} FLOP / {lim['bytes_per_pixel']:,.0f} B per "
           f"pixel; at {lim['steps_per_s']:,.0f} steps/s {lim['gflops_achieved']:.1f} GFLOP/s = "
           f"{100 * lim['elementwise_fraction']:.0f} % of the element-wise rate ({lim['elementwise_gflops']:.0f}), "

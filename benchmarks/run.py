@@ -224,8 +224,10 @@ def headline(out: Path) -> str:
                      "< 20 %"))
     lim = sc.get("env_limits")
     if lim:
-        rows.append(("env cost per step at 4096 envs (XLA cost analysis)",
-                     f"{f(lim.get('flops_per_pixel'), ',.0f')} FLOP and {f(lim.get('bytes_per_pixel'), ',.0f')} B accessed per pixel: "
+        rows.append(("env cost per step at 4096 envs (XLA cost analysis, at the objects the culled pass composes)",
+                     (f"{f(lim.get('objects_composed_per_frame'), '.2f')} objects composed per frame; "
+                      if lim.get("objects_composed_per_frame") is not None else "")
+                     + f"{f(lim.get('flops_per_pixel'), ',.0f')} FLOP and {f(lim.get('bytes_per_pixel'), ',.0f')} B accessed per pixel: "
                      + (f"{f(100 * lim['elementwise_fraction'], '.0f')} % of the element-wise rate, "
                         if lim.get("elementwise_fraction") else "")
                      + f"{f(100 * lim['flop_fraction'] if lim.get('flop_fraction') else None, '.0f')} % of the matmul rate, "

@@ -60,6 +60,9 @@ def test_bench_env_quick_writes_valid_json(tmp_path, capsys):
         assert _positive(lim[k]), k
     assert math.isclose(lim["elementwise_fraction"], lim["gflops_achieved"] / lim["elementwise_gflops"])
     assert math.isclose(lim["flops_per_pixel"], lim["flops_per_step"] / cfg["resolution"] ** 2)
+    # the culled pass's work: between none and all seven objects per frame, and below XLA's count
+    assert 0 <= lim["objects_composed_per_frame"] <= 7
+    assert lim["flops_per_step"] <= lim["flops_per_step_all_objects"]
     # the stored observation: packed uint32 pixels + target (int32), teacher (bool), previous action (int32)
     assert r["obs_bytes_per_step"] == cfg["resolution"] ** 2 * 4 + 4 + 1 + 4
     printed = capsys.readouterr().out
