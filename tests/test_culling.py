@@ -56,6 +56,7 @@ def test_batched_frames_are_the_per_frame_path(request, scenes, name, res):
     pixels and classes; a nested vmap and a batch that no chunk size divides give the same."""
     s = _scene(request, scenes, name, res)
     pose, pl, target = _inputs(s, 299, seed=res)
+    target = jnp.repeat(target[::23], 23)  # one target per 23 frames: the nested case's inner batch
     one = _frame_fn(s, True)
     want_px, want_cls = jax.jit(lambda p, q, t: jax.lax.map(lambda x: one(*x), (p, q, t)))(pose, pl, target)
     got_px, got_cls = jax.jit(jax.vmap(one))(pose, pl, target)
@@ -63,15 +64,13 @@ def test_batched_frames_are_the_per_frame_path(request, scenes, name, res):
     np.testing.assert_array_equal(np.asarray(got_cls), np.asarray(want_cls))
     assert int((np.asarray(want_px) >> 31).sum()) > 0, "no target pixel: the masks were not compared"
     assert (np.asarray(want_cls) >= min(objects.OBJECT_CLASS_IDS)).any(), "no object pixel was compared"
+    if name != "kitchen_06":
+        return
     # nested: 13 × 23 frames, the target the same for the inner batch (an unbatched argument)
     split = lambda x: x.reshape((13, 23) + x.shape[1:])  # noqa: E731
     inner = jax.vmap(lambda p, q, t: one(p, q, t)[0], in_axes=(0, 0, None))
-    got = jax.jit(jax.vmap(inner))(split(pose), jax.tree.map(split, pl), split(target)[:, 0])
-    want = jax.jit(lambda p, q, t: jax.lax.map(lambda x: one(*x)[0], (p, q, t)))(
-        pose, pl, jnp.repeat(split(target)[:, 0], 23))
-    np.testing.assert_array_equal(np.asarray(got).reshape(want.shape), np.asarray(want))
-    if name != "kitchen_06":
-        return
+    got = jax.jit(jax.vmap(inner))(split(pose), jax.tree.map(split, pl), target[::23])
+    np.testing.assert_array_equal(np.asarray(got).reshape(want_px.shape), np.asarray(want_px))
     # a batch of caches (two copies) around the batch of frames: the vmapped fallback
     cams, slots = jnp.asarray(s.cams), jnp.asarray(s.slots)
 

@@ -35,8 +35,9 @@ BEHIND = 0.01  # metres: a box wholly this far behind the camera plane is behind
 MAX_CHUNK = 128  # frames per chunk of the sorted batch
 CHUNKS = 16  # chunks a batch is cut into, at least (smaller chunks for small batches)
 # the object counts a chunk's pass is compiled for; a chunk takes the smallest one ≥ its largest
-# count (each size is one more compiled pass: fewer sizes, faster start-up)
-SIZES = (0, 1, 2, 3, 4, 7)
+# count (each size is one more compiled pass: 0–4 and 7 compiled the env step 0.3 s slower than
+# these, all eight 1 s slower, at the same speed within 2 % at 256 and 4096 envs)
+SIZES = (0, 1, 2, 4, 7)
 
 
 def can_show(tables, pitch, sc):
