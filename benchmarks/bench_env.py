@@ -250,7 +250,9 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     The frame's pass composes only the objects that can show (``gtajax.render.culling``), which
     XLA's count cannot see: it is interpolated between the step compiled with no object and with
     all seven, at the mean the pass composes (``objects_composed_per_frame``);
-    ``flops_per_step_all_objects`` is XLA's own count."""
+    ``flops_per_step_all_objects`` is XLA's own count.  The bytes are those of the step traced
+    with the per-frame pass (``culling.per_frame``): XLA counts a gather's whole operand, and the
+    culled pass gathers from the frame cache once per chunk."""
     from benchmarks.bench_machine import measure
     from benchmarks.xla_cost import program_cost
 
@@ -267,15 +269,20 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     cost = program_cost(fn.lower(key, states, params).compile())
     with culling.only_sizes((0,)):  # the same step with no object composed
         bare = program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())
+    with culling.per_frame():  # and with every frame's own pass, whose gathers XLA counts once
+        whole = program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())
     nd = 1 if mesh is None else mesh.size
     n = batch * steps
     pixels = env.config.resolution ** 2
     # XLA counts the culled pass's switch at its largest branch, all seven objects; the objects
     # the pass composes are linear in its cost, so the step's FLOPs are the bare step's plus that
-    # share of the seven (bytes likewise), at the mean composed on frames after `steps` random steps
+    # share of the seven, at the mean composed on frames after `steps` random steps.  Its bytes
+    # count the frame cache (every gather's whole operand) once per chunk: the bytes are the
+    # per-frame pass's, the frame cache counted once per step as before culling
     composed = composed_objects(env, fn(key, states, params)[0], params, nd)
     share = composed / objects.NUM_CATEGORIES
-    flops, nbytes = ((bare[k] + share * (cost[k] - bare[k])) * nd / n for k in ("flops", "bytes accessed"))
+    flops = (bare["flops"] + share * (cost["flops"] - bare["flops"])) * nd / n
+    nbytes = whole["bytes accessed"] * nd / n
     m = measure(n=512, mem_mb=32, repeats=2, devices=jax.devices()) if quick else \
         measure(n=2048, mem_mb=512, repeats=5, devices=jax.devices())
     gflops, gbs = flops * sps / 1e9, nbytes * sps / 1e9

@@ -182,7 +182,9 @@ COST_PARTS = ("rollout", "learn", "env", "policy_forward", "total")
 
 def _costs(tr, state, progs):
     """The limit: FLOPs and bytes per env step of each compiled program (``progs``, plus the
-    policy's own step), and the cost analysis's bookkeeping.
+    policy's own step), and the cost analysis's bookkeeping.  The env step's FLOPs count its
+    culled frame pass at all seven objects (XLA counts a ``switch`` at its largest branch), an
+    upper bound; its bytes are the per-frame pass's (below).
 
     Under shard_map the compiled module is the per-device SPMD program, so XLA's cost analysis
     counts ONE device's share (checked: quick config, 16 envs, rollout 7.1e7 FLOPs at 1 device,
@@ -199,6 +201,17 @@ def _costs(tr, state, progs):
     costs = {k: program_cost(f) for k, f in progs.items()}
     per_step = {k: {"flops": c["flops"] * nd / steps, "bytes": c["bytes accessed"] * nd / steps}
                 for k, c in costs.items()}
+    # the env's frame pass is culled (gtajax.render.culling), and XLA's bytes count its gathers'
+    # whole operand, the frame cache, once per chunk: the bytes of the env step are taken from
+    # the same step traced with the per-frame pass, in every program that steps the env
+    from gtajax.render import culling
+
+    with culling.per_frame():
+        env_pf = program_cost(_env_only(tr, tr.cfg).lower(state.env_state, tr.env_params, jax.random.PRNGKey(1))
+                              .compile())
+    excess = per_step["env"]["bytes"] - env_pf["bytes accessed"] * nd / steps
+    for k in ("rollout", "env", "total"):
+        per_step[k]["bytes"] -= excess
     pcfg = tr.policy_cfg  # the policy alone: the agent's step (learn/agent.act, greedy), whole batch, one device
 
     def policy_step(params, cobs, hidden, reset, embeddings):

@@ -162,3 +162,17 @@ def test_boxes_at_the_camera_plane():
     draw = jax.jit(lambda lo1, hi1: compose(tables, *blank, cam, yaw, pitch, lo1, hi1, rgb[:1], cls[:1])[0])
     drawn = [int((np.asarray(draw(lo[i:i + 1], hi[i:i + 1])) != 0).sum()) for i in range(3)]
     assert drawn[0] > 0 and drawn[1:] == [0, 0], drawn
+
+
+def test_per_frame_turns_the_culling_off_while_tracing(request, scenes):
+    """``culling.per_frame()`` (cost accounting) traces a batch as the vmapped per-frame path: no
+    chunk loop; outside the block the culled loop is back."""
+    s = _scene(request, scenes, "kitchen_06", 16)
+    pose, pl, target = _inputs(s, 8, seed=1)
+    with culling.per_frame():
+        assert not culling.enabled()
+        off = jax.jit(jax.vmap(_frame_fn(s, False))).lower(pose, pl, target).as_text()
+    assert culling.enabled()
+    on = jax.jit(jax.vmap(_frame_fn(s, False))).lower(pose, pl, target).as_text()  # a fresh trace
+    assert "while" not in off and "scatter" not in off
+    assert "while" in on and "scatter" in on

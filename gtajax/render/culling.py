@@ -158,8 +158,8 @@ _ONLY_SIZES = None  # only_sizes(): the compiled sizes verbatim
 
 @contextlib.contextmanager
 def only_sizes(sizes: tuple[int, ...]):
-    """Compile every chunk's pass with exactly ``sizes`` (e.g. ``(0,)``: no object at all) while
-    tracing inside the block.  For cost accounting only: a frame with more showable objects than
+    """Compile every chunk's pass with exactly ``sizes`` (e.g. ``(0,)``: no object at all) for
+    what is traced inside the block.  For cost accounting only: a frame with more showable objects than
     the largest size is drawn without the rest."""
     global _ONLY_SIZES
     saved, _ONLY_SIZES = _ONLY_SIZES, tuple(sizes)
@@ -167,6 +167,28 @@ def only_sizes(sizes: tuple[int, ...]):
         yield
     finally:
         _ONLY_SIZES = saved
+
+
+_PER_FRAME = False  # per_frame(): the batch rule traces the per-frame path instead
+
+
+def enabled() -> bool:
+    """Whether a batch of frames traced now is culled (:func:`per_frame` turns it off)."""
+    return not _PER_FRAME
+
+
+@contextlib.contextmanager
+def per_frame():
+    """Trace batches of frames as the per-frame path, vmapped, inside the block: the same pixels,
+    every frame composing all seven objects.  For cost accounting: XLA's "bytes accessed" count a
+    gather's whole operand, the frame cache, once per chunk of the culled pass.  Only what is
+    traced inside the block: a function jitted and traced before keeps its trace."""
+    global _PER_FRAME
+    saved, _PER_FRAME = _PER_FRAME, True
+    try:
+        yield
+    finally:
+        _PER_FRAME = saved
 
 
 def _chunk(pixels, k, shared, per_frame, sc):
