@@ -130,8 +130,8 @@ def culled_frames(pixels, show, sc, per_frame, shared, out_like):
 def schedule(count, num_objects: int):
     """(order [chunks · C], branch [chunks], sizes): the frames in ascending count, padded to whole
     chunks (padding frames, index ≥ B, count 0: they sort among the frames that show nothing;
-    their reads are clipped, their writes dropped), and the index into ``sizes`` of the pass each chunk runs, the smallest size
-    that holds its largest count."""
+    their reads are clipped, their writes dropped), and the index into ``sizes`` of the pass each
+    chunk runs, the smallest size that holds its largest count."""
     b = count.shape[0]
     c = chunk_size(b)
     chunks = -(-b // c)

@@ -127,7 +127,7 @@ def _view(resolution: int, with_classes: bool):
 
     @view.def_vmap
     def _rule(axis_size, in_batched, cache_rgbc, cache_depth, per_frame):
-        if in_batched[0] or in_batched[1] or not culling.enabled():  # a batch of caches: the per-frame path
+        if in_batched[0] or in_batched[1] or not culling.enabled():  # caches batched, or culling off: per frame
             out = jax.vmap(single, in_axes=(0 if in_batched[0] else None, 0 if in_batched[1] else None, 0))(
                 cache_rgbc, cache_depth, _broadcast(per_frame, in_batched[2], axis_size))
         else:
