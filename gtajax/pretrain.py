@@ -38,6 +38,7 @@ from gtajax.env.core import EnvConfig, ObjectNavEnv
 from gtajax.env.splits import split_kitchens
 from gtajax.learn import perception as P
 from gtajax.learn.adam import adam_init, adam_update, linear_schedule
+from gtajax.learn.config import image_size_problem
 from gtajax.run.provenance import command_line
 from gtajax.world.objects import NUM_CATEGORIES, OBJECT_CLASS_BASE
 
@@ -175,9 +176,8 @@ def train_encoder(px, cls, cfg: P.PerceptionConfig, steps: int, batch: int, lr: 
 
 def _run(a: dict, command: str) -> int:
     res = int(a["resolution"])
-    if res % 8 or res <= 0:  # the policy merges the encoder's res/4 grid 2x2
-        raise UserError(f"resolution={res} must be a positive multiple of 8 (the encoder's 4x4 patches, then "
-                        "the policy's 2x2 merge)")
+    if (problem := image_size_problem(res)):  # an encoder no policy could load
+        raise UserError(f"resolution={res} {problem}")
     for k in ("envs", "frames", "val_frames", "walk_steps", "steps", "batch"):
         if int(a[k]) <= 0:
             raise UserError(f"{k} must be a positive integer, got {a[k]}")

@@ -451,9 +451,10 @@ def test_policy_config_defaults_and_errors():
     assert cfg.encoder_grid == 4 and cfg.encoder_out == 4 * 4 * 32
     assert TINY.gru_input_size == 16 + 5 + 1 + 8 + 2 + 1 + 3  # image, target, teacher, prev action, flags, feedback
     hash(cfg)
-    for bad in (30, 12, 0):
-        with pytest.raises(ValueError, match=f"image_size {bad}"):
+    for bad in (30, 12, 0, 32.0):
+        with pytest.raises(ValueError, match=f"image_size must be a positive multiple of 8 .*got {bad}"):
             PolicyConfig(image_size=bad)
+    assert PolicyConfig(image_size=np.int64(16)).encoder_grid == 2  # NumPy ints pass the same rule
 
 
 def test_gru_inputs_against_numpy(tiny_policy):

@@ -7,10 +7,27 @@ evaluator read configurations before JAX loads.
 from __future__ import annotations
 
 import dataclasses
+import operator
 import typing
 from dataclasses import dataclass
 
 from gtajax.cli import UserError, check_value, option
+
+IMAGE_MULTIPLE = 8  # a policy's image side: the frozen encoder's 4x4 patches, then the 2x2 merge
+
+
+def image_size_problem(size) -> str | None:
+    """Why ``size`` cannot be a policy's image side (None when it can): the one rule that
+    ``check_config``, ``gtajax.pretrain`` and ``PolicyConfig`` apply, in the words they print."""
+    try:
+        n = None if isinstance(size, bool) else operator.index(size)  # ints, NumPy's included
+    except TypeError:
+        n = None
+    if n is None or n <= 0 or n % IMAGE_MULTIPLE:
+        return (f"must be a positive multiple of {IMAGE_MULTIPLE} (the frozen encoder's 4x4 patches, then the "
+                f"2x2 merge), got {size!r}")
+    return None
+
 
 # curriculum -> (feedback mode, η)   (paper §IV; docs/design.md §3)
 CURRICULA: dict[str, tuple[str, float]] = {
@@ -113,9 +130,8 @@ def check_config(cfg: TrainConfig, num_devices: int) -> None:
     for name in ("lr", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "adam_eps"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"{name} must be positive, got {getattr(cfg, name)!r}")
-    if not (isinstance(cfg.resolution, int) and cfg.resolution > 0 and cfg.resolution % 8 == 0):
-        raise ConfigError(f"resolution must be a positive multiple of 8 (the frozen encoder's 4x4 patches, "
-                          f"then the 2x2 merge), got {cfg.resolution!r}")
+    if (problem := image_size_problem(cfg.resolution)):
+        raise ConfigError(f"resolution {problem}")
     # coefficients of a loss term: a negative one would train the network away from its target
     for name in ("vf_coef", "ent_coef", "stop_aux_coef", "reward_shaping"):
         if getattr(cfg, name) < 0:

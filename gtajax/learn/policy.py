@@ -44,6 +44,7 @@ import jax.numpy as jnp
 
 from gtajax.learn import gru as gru_lib
 from gtajax.learn import perception as perception_lib
+from gtajax.learn.config import image_size_problem
 from gtajax.learn.layers import F32, dense_apply, dense_init, patch_conv_init, relu, space_to_depth
 
 SQRT2 = math.sqrt(2.0)
@@ -106,9 +107,8 @@ class PolicyConfig:
     """Scale of the Stop head's log-odds in the gated Stop probability (> 1 sharpens)."""
 
     def __post_init__(self):
-        if self.image_size % 8 or self.image_size <= 0:
-            raise ValueError(f"image_size {self.image_size} is not a positive multiple of 8 (the frozen "
-                             "encoder's 4x4 patches, then the 2x2 merge)")
+        if (problem := image_size_problem(self.image_size)):
+            raise ValueError(f"image_size {problem}")
 
     @property
     def encoder_grid(self) -> int:
