@@ -11,6 +11,8 @@ import tempfile
 import textwrap
 import typing
 
+from gtajax.atomic import temp_name
+
 
 class UserError(Exception):
     """A user's mistake: printed as one line on stderr, exit status 2, no traceback."""
@@ -230,6 +232,34 @@ def check_writable(folder: str, what: str) -> None:
         os.unlink(name)
     except OSError as e:
         raise UserError(f"cannot write {what}: {e.strerror or e} ({p})") from None
+
+
+def check_out_file(out: str, example: str, suffix: str = "", why: str = "") -> str:
+    """Fail early (``UserError``, one line) unless the file ``out`` can be written, before a
+    command does its work: not a folder, ending in ``suffix`` where one is required (``why``
+    says why), in a folder that exists, and both the file and its atomic write's temporary file
+    (``gtajax.atomic``) can be created there — probed for real, then removed.  ``example`` names
+    a good value in the message.  Returns ``out``."""
+    p = os.path.abspath(out)
+    if suffix and (os.path.isdir(p) or not out.lower().endswith(suffix)):
+        raise UserError(f"out={out!r}: give a {suffix} file path ({why})")
+    if os.path.isdir(p):
+        raise UserError(f"out={out!r} is a folder; give a file path such as {example}")
+    folder = os.path.dirname(out) or "."
+    if not os.path.isdir(folder):
+        raise UserError(f"cannot write out={out!r}: folder {folder!r} does not exist")
+    try:
+        existed = os.path.exists(p)
+        with open(p, "ab"):
+            pass
+        if not existed:
+            os.unlink(p)
+        with open(temp_name(p), "wb"):
+            pass
+        os.unlink(temp_name(p))
+    except OSError as e:
+        raise UserError(f"cannot write out={out!r}: {e.strerror or e}") from None
+    return out
 
 
 def reexec_with_hugepages(devices: int = 1, argv: list[str] | None = None) -> None:

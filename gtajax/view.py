@@ -10,12 +10,11 @@ line.
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 
 from gtajax import progress
 from gtajax.atomic import atomic_path
-from gtajax.cli import UserError, check_writable, option, run_cli
+from gtajax.cli import UserError, check_out_file, check_writable, option, run_cli
 
 
 @dataclasses.dataclass
@@ -47,13 +46,11 @@ def check_args(a: dict) -> str:
     if a["cell"] < -1:
         raise UserError(f"cell={a['cell']}: a navigable-cell index >= 0, or -1 for the start cell")
     out = a["out"]
-    if out and (os.path.isdir(out) or not out.lower().endswith(".png")):
-        raise UserError(f"out={out!r}: give a .png file path (the view is saved as a PNG)")
-    folder = os.path.dirname(out) or "."
-    if not os.path.isdir(folder):
-        raise UserError(f"cannot write out={out!r}: folder {folder!r} does not exist")
-    check_writable(folder, f"out={out!r}")
-    return out  # '' = <the kitchen's name>.png, once the kitchen is loaded
+    if out:
+        check_out_file(out, "kitchen.png", ".png", "the view is saved as a PNG")
+    else:  # '' = <the kitchen's name>.png in the current folder, once the kitchen is loaded
+        check_writable(".", "out=''")
+    return out
 
 
 def depth_path(out: str) -> str:

@@ -229,11 +229,15 @@ def test_splits_key_takes_every_list_form():
     (["run={feedback}", "colour=red"], "unknown key"),
     (["run={feedback}", "random=true", "greedy=true"], "exclude"),
     (["run={feedback}", "stop_sharpness=-1"], "stop_sharpness must be >= 0"),
+    # refused before the evaluation, not when its report is written at the end
+    (["run={feedback}", "out={empty}/no/such/eval.json"], "folder '{empty}/no/such' does not exist"),
+    (["run={feedback}", "out={empty}"], "is a folder; give a file path such as eval.json"),
 ])
 def test_bad_input_one_line(runs, tmp_path, args, message):
     empty = tmp_path / "empty"
     empty.mkdir()
     args = [a.format(empty=empty, **runs) for a in args]
+    message = message.format(empty=empty)
     r = subprocess.run([sys.executable, "-m", "gtajax.evaluate", *args], env=ENV, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 
 from gtajax.checkpoint import CHECKPOINT
-from gtajax.cli import UserError, check_writable
+from gtajax.cli import UserError, check_out_file
 from gtajax.env.splits import check_split
 
 ALL_SPLITS = ("both_seen", "unseen_scenes", "unseen_objects", "both_unseen")
@@ -42,10 +42,7 @@ def check_args(a: dict) -> tuple[str, tuple[str, ...]]:
         if a[k] <= 0:
             raise UserError(f"{k} must be a positive integer, got {a[k]}")
     check_run_folder(a["run"])
-    out = a["out"] or os.path.join(a["run"], "eval.json")
-    if os.path.isdir(out):
-        raise UserError(f"out={out!r} is a folder; give a file path such as eval.json")
-    check_writable(os.path.dirname(out) or ".", f"out={out!r}")  # before any work
+    out = check_out_file(a["out"] or os.path.join(a["run"], "eval.json"), "eval.json")  # before any work
     if a["stop_sharpness"] < 0:
         raise UserError(f"stop_sharpness must be >= 0 (0 = the run's own), got {a['stop_sharpness']}")
     if a["random"] and a["greedy"]:

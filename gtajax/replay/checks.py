@@ -4,11 +4,9 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-from gtajax.atomic import temp_name
-from gtajax.cli import UserError
+from gtajax.cli import UserError, check_out_file
 from gtajax.env.splits import check_split, split_kitchens
 from gtajax.world import objects
 from gtajax.world.kitchen_file import builtin_kitchen_names
@@ -17,25 +15,8 @@ POLICIES = ("scripted", "random", "wander")
 
 
 def check_out(out: str) -> str:
-    """Fail early (UserError) when ``out`` cannot be written."""
-    p = Path(out)
-    if p.is_dir():
-        raise UserError(f"out={out!r} is a folder; give a file path such as replay.rrd")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise UserError(f"cannot write out={out!r}: folder {parent} does not exist")
-    try:
-        existed = p.exists()
-        with open(p, "ab"):
-            pass
-        if not existed:
-            p.unlink()
-        with open(temp_name(out), "wb"):
-            pass
-        os.unlink(temp_name(out))
-    except OSError as e:
-        raise UserError(f"cannot write out={out!r}: {e.strerror or e}") from None
-    return out
+    """Fail early (UserError) when the recording ``out`` cannot be written."""
+    return check_out_file(out, "replay.rrd")
 
 
 def check_kitchen(name: str) -> str:
