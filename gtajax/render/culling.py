@@ -112,9 +112,9 @@ def culled_frames(pixels, show, sc, per_frame, shared, out_like):
     """
     b, o = show.shape
     sc, count = showable_first(show, sc)
-    c = chunk_size(b)
-    chunks = -(-b // c)
     order, branch, sizes = schedule(count, o)
+    chunks = branch.shape[0]
+    c = order.shape[0] // chunks
     branches = [functools.partial(_chunk, pixels, k) for k in sizes]
 
     def one_chunk(j, out):
@@ -210,17 +210,19 @@ def flat_batched(fn):
     @call.def_vmap
     def _rule(axis_size, in_batched, shared, per_frame):
         shared_b, frame_b = in_batched
+        per_frame = broadcast_unbatched(per_frame, frame_b, axis_size)
         if any(jax.tree.leaves(shared_b)):  # one batch after the other (vmap would batch the loop's switch)
-            whole = lambda x, bt: x if bt else jnp.broadcast_to(x, (axis_size,) + x.shape)  # noqa: E731
-            out = jax.lax.map(lambda a: fn(*a), (jax.tree.map(whole, shared, shared_b),
-                                                 jax.tree.map(whole, per_frame, frame_b)))
+            out = jax.lax.map(lambda a: fn(*a), (broadcast_unbatched(shared, shared_b, axis_size), per_frame))
         else:
-            x, bt = jax.tree.leaves(per_frame)[0], jax.tree.leaves(frame_b)[0]
-            lead = x.shape[1] if bt else x.shape[0]  # the inner batch, B
-            flat = jax.tree.map(
-                lambda x, bt: (x if bt else jnp.broadcast_to(x, (axis_size,) + x.shape)).reshape(
-                    (axis_size * lead,) + x.shape[(2 if bt else 1):]), per_frame, frame_b)
+            lead = jax.tree.leaves(per_frame)[0].shape[1]  # the inner batch, B
+            flat = jax.tree.map(lambda x: x.reshape((axis_size * lead,) + x.shape[2:]), per_frame)
             out = jax.tree.map(lambda y: y.reshape((axis_size, lead) + y.shape[1:]), call(shared, flat))
         return out, jax.tree.map(lambda _: True, out)
 
     return call
+
+
+def broadcast_unbatched(tree, batched, size: int):
+    """``tree`` with every leaf a ``custom_vmap`` rule got unbatched (``batched`` False)
+    broadcast to the batch of ``size``, as the batched leaves are."""
+    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (size,) + jnp.shape(x)), tree, batched)

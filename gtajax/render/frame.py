@@ -127,18 +127,15 @@ def _view(resolution: int, with_classes: bool):
 
     @view.def_vmap
     def _rule(axis_size, in_batched, cache_rgbc, cache_depth, per_frame):
+        per_frame = culling.broadcast_unbatched(per_frame, in_batched[2], axis_size)
         if in_batched[0] or in_batched[1] or not culling.enabled():  # caches batched, or culling off: per frame
             out = jax.vmap(single, in_axes=(0 if in_batched[0] else None, 0 if in_batched[1] else None, 0))(
-                cache_rgbc, cache_depth, _broadcast(per_frame, in_batched[2], axis_size))
+                cache_rgbc, cache_depth, per_frame)
         else:
-            out = batch((cache_rgbc, cache_depth), _broadcast(per_frame, in_batched[2], axis_size))
+            out = batch((cache_rgbc, cache_depth), per_frame)
         return out, jax.tree.map(lambda _: True, out)
 
     return view
-
-
-def _broadcast(tree, batched, size):
-    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (size,) + jnp.shape(x)), tree, batched)
 
 
 def _culled(tables, pixels, shared, per_frame):
