@@ -38,16 +38,21 @@ def _inputs(scene, batch, seed):
     return jnp.asarray(pose.astype(np.int32)), Placement(jnp.asarray(slot), jnp.asarray(colour)), jnp.asarray(target)
 
 
+def _split(pose):
+    """(cell, yaw, pitch) of pose indices (NumPy or JAX)."""
+    return pose // camera.POSES_PER_CELL, (pose // camera.NUM_PITCHES) % camera.NUM_YAWS, pose % camera.NUM_PITCHES
+
+
+def _view(scene, cache_rgbc, cache_depth, pose, placement, target, with_classes=False):
+    """The env's frame (``packed_view``) of one pose index, from the given caches."""
+    cell, yaw, pitch = _split(pose)
+    return packed_view(cache_rgbc, cache_depth, pose, jnp.asarray(scene.cams)[cell], yaw, pitch,
+                       jnp.asarray(scene.slots), placement, target, scene.resolution, with_classes)
+
+
 def _frame_fn(scene, with_classes):
-    cams, slots = jnp.asarray(scene.cams), jnp.asarray(scene.slots)
-
-    def one(pose, placement, target):
-        cell, yaw, pitch = pose // camera.POSES_PER_CELL, (pose // camera.NUM_PITCHES) % camera.NUM_YAWS, \
-            pose % camera.NUM_PITCHES
-        return packed_view(scene.cache_rgbc, scene.cache_depth, pose, cams[cell], yaw, pitch, slots, placement,
-                           target, scene.resolution, with_classes)
-
-    return one
+    return lambda pose, placement, target: _view(scene, scene.cache_rgbc, scene.cache_depth, pose, placement,
+                                                 target, with_classes)
 
 
 @pytest.mark.parametrize("name,res", CASES)
@@ -72,13 +77,7 @@ def test_batched_frames_are_the_per_frame_path(request, scenes, name, res):
     got = jax.jit(jax.vmap(inner))(split(pose), jax.tree.map(split, pl), target[::23])
     np.testing.assert_array_equal(np.asarray(got).reshape(want_px.shape), np.asarray(want_px))
     # a batch of caches (two copies) around the batch of frames: the vmapped fallback
-    cams, slots = jnp.asarray(s.cams), jnp.asarray(s.slots)
-
-    def with_cache(cr, cd, pose, placement, target):
-        cell = pose // camera.POSES_PER_CELL
-        yaw, pitch = (pose // camera.NUM_PITCHES) % camera.NUM_YAWS, pose % camera.NUM_PITCHES
-        return packed_view(cr, cd, pose, cams[cell], yaw, pitch, slots, placement, target, res)
-
+    with_cache = lambda cr, cd, pose, placement, target: _view(s, cr, cd, pose, placement, target)  # noqa: E731
     pair = lambda x: jnp.stack([x, x])  # noqa: E731
     got = jax.jit(jax.vmap(jax.vmap(with_cache, in_axes=(None, None, 0, 0, 0)), in_axes=(0, 0, None, None, None)))(
         pair(s.cache_rgbc), pair(s.cache_depth), pose, pl, target)
@@ -92,9 +91,7 @@ def test_culled_objects_change_no_pixel(request, scenes):
     pose, pl, _ = _inputs(s, 60, seed=7)
     tables = ray_tables(16)
     cams, slots = jnp.asarray(s.cams), jnp.asarray(s.slots)
-    cell = np.asarray(pose) // camera.POSES_PER_CELL
-    yaw = (np.asarray(pose) // camera.NUM_PITCHES) % camera.NUM_YAWS
-    pitch = np.asarray(pose) % camera.NUM_PITCHES
+    cell, yaw, pitch = _split(np.asarray(pose))
 
     def show_of(c, y, p, placement):
         sc, _, _ = view_scalars(tables, cams[c], y, p, slots, placement, 0)
