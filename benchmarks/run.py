@@ -132,8 +132,10 @@ def summarize(out: Path) -> dict:
         s["peer_steps_per_s"] = best
         if s.get("env_steps_per_s") and best:
             s["gtajax_over_peer"] = {k: s["env_steps_per_s"] / v for k, v in best.items()}
-        # gtajax's step timed in the peers' process, batch by batch (one device each)
+        # gtajax's step timed in the peers' process, batch by batch, rounds alternated (one device each;
+        # _2dev: each split over two)
         s["gtajax_over_peer_same_process"] = peers.get("gtajax_over_peer_same_process")
+        s["gtajax_over_peer_same_process_2dev"] = peers.get("gtajax_over_peer_same_process_2dev")
     if train and train.get("results"):
         r = max(train["results"], key=lambda x: x.get("sps", 0))
         s["train_steps_per_s"] = r.get("sps")
@@ -236,11 +238,12 @@ def headline(out: Path) -> str:
     if s.get("speedup_vs_numpy"):
         rows.append(("the batch over the NumPy one-env-at-a-time reference", f"{f(s['speedup_vs_numpy'], ',.0f')}×", "≥ 100×"))
     same = s.get("gtajax_over_peer_same_process") or {}
+    split = s.get("gtajax_over_peer_same_process_2dev") or {}
     for peer, by_batch in sorted(same.items()):
-        r = by_batch.get("4096")
+        r, r2 = by_batch.get("4096"), (split.get(peer) or {}).get("4096")
         if r is not None:
-            rows.append((f"gtajax ÷ {peer}, same process, 4096 envs, 1 device", f"{f(r, '.2f')}×",
-                         "≥ 2× (rgb)" if "rgb" in peer else ""))
+            rows.append((f"gtajax ÷ {peer}, same process, alternated rounds, 4096 envs, 1 device (2 devices each)",
+                         f"{f(r, '.2f')}× ({f(r2, '.2f')}×)", "≥ 2× (rgb)" if "rgb" in peer else ""))
     if s.get("train_steps_per_s"):
         tps = sc.get("train_steps_per_s", {})
         d = s.get("train_settings") or {}  # what the benchmark trained, not today's defaults
@@ -277,7 +280,7 @@ def unmeasured(name: str, out: Path) -> str | None:
         return f"{name}: no {', '.join(missing)} written"
     if name == "peers":
         rows = (_load(out, "peers") or {}).get("rows", [])
-        if not any(r.get("steps_per_s") for r in rows):
+        if not any(r.get("steps_per_s") for r in rows if not r["peer"].startswith("gtajax")):  # gtajax is no peer
             why = sorted({f"{r['peer'].split()[0]} {r['skipped']}" for r in rows if r.get("skipped")})
             return ("peers: nothing measured (" + ("; ".join(why) or "no rows") +
                     "); install them with pip install -e \".[bench]\"")

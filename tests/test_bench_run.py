@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import math
+import statistics
 
 from benchmarks.run import _commands, summarize
 
@@ -163,6 +164,27 @@ def test_summary_from_benchmark_json(tmp_path):
     assert s["gtajax_over_peer_same_process"] == {"p": {"64": 1.5}}
     assert s["train_steps_per_s"] == 10000.0 and s["train_settings"]["num_envs"] == 16
     assert abs(s["minutes_per_10M"] - 1e7 / 1e4 / 60) < 1e-9
+
+
+def test_peer_ratios_pair_the_rounds(tmp_path):
+    """bench_peers' ratio is the median of each round's gtajax ÷ peer, at equal batch and device
+    count — not the ratio of the medians, which a drift of the host's speed between the two
+    programs' timings would skew — and the headline shows the 1- and 2-device ratios."""
+    from benchmarks.bench_peers import GTAJAX, _ratios
+    from benchmarks.run import headline
+
+    rates = {(GTAJAX, 4096, 1): [100.0, 300.0, 200.0], ("p rgb", 4096, 1): [50.0, 100.0, 200.0],
+             (GTAJAX, 4096, 2): [400.0, 400.0, 400.0], ("p rgb", 4096, 2): [100.0, 200.0, 400.0],
+             ("p rgb", 64, 1): [1.0, 1.0, 1.0]}  # no gtajax at 64: no ratio
+    one, two = _ratios(rates, 1), _ratios(rates, 2)
+    assert one == {"p rgb": {"4096": 2.0}} and two == {"p rgb": {"4096": 2.0}}  # medians of (2, 3, 1), (4, 2, 1)
+    assert statistics.median(rates[(GTAJAX, 4096, 1)]) / statistics.median(rates[("p rgb", 4096, 1)]) == 2.0
+    rates[("p rgb", 4096, 1)] = [50.0, 150.0, 400.0]  # rounds (2, 2, 0.5): 2, though the medians give 1.33
+    assert _ratios(rates, 1)["p rgb"]["4096"] == 2.0
+    (tmp_path / "peers.json").write_text(json.dumps({"rows": [], "gtajax_over_peer_same_process": one,
+                                                     "gtajax_over_peer_same_process_2dev": {"p rgb": {"4096": 1.5}}}))
+    assert "| gtajax ÷ p rgb, same process, alternated rounds, 4096 envs, 1 device (2 devices each) | 2.00× (1.50×) | ≥ 2× (rgb) |" \
+        in headline(tmp_path)
 
 
 def test_quick_run_of_cheap_benchmarks(tmp_path):
