@@ -297,19 +297,24 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
 
 
 def composed_objects(env, states, params, devices: int) -> float:
-    """The mean number of objects the env's culled frame pass composes per frame for ``states``
-    (``gtajax.render.culling.composed``; each device schedules its own share of the batch)."""
+    """The mean number of objects the env's culled frame pass composes per frame for ``states``:
+    per tile of ``culling.tile_rows`` rows (``gtajax.render.culling.composed``; each device
+    schedules its own share of the batch), averaged over the tiles, so one object over a whole
+    frame counts 1."""
     from gtajax.render.frame import ray_tables, view_scalars
 
     b, tables = params.bank, ray_tables(env.config.resolution)
+    rows = culling.tile_rows(env.config.resolution)
+    tiles = env.config.resolution // rows
 
     def count(st):
         sc, _, _ = view_scalars(tables, b.cams[st.cell], st.yaw, st.pitch, b.slots[st.kitchen], st.placement, st.target)
-        return culling.can_show(tables, st.pitch, sc).sum()
+        return culling.tile_show(tables, rows, sc, culling.can_show(tables, st.pitch, sc)).sum(-1)  # [T]
 
     counts = jax.jit(jax.vmap(count))(jax.device_get(states))
     per_device = jnp.split(counts, devices)
-    return float(np.mean([np.asarray(culling.composed(c, objects.NUM_CATEGORIES)) for c in per_device]))
+    return float(np.mean([np.asarray(culling.composed(c.reshape(-1), objects.NUM_CATEGORIES, tiles))
+                          for c in per_device]))
 
 
 class _MapOff:

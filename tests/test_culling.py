@@ -84,32 +84,42 @@ def test_batched_frames_are_the_per_frame_path(request, scenes, name, res):
     np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(want_px))
 
 
-def test_culled_objects_change_no_pixel(request, scenes):
-    """Every object ``can_show`` culls leaves the frame as it is without it (``render``'s
-    ``shown``, the compositor's own path), and the test culls most objects: it is not all-true."""
-    s = _scene(request, scenes, "kitchen_06", 16)
+@pytest.mark.parametrize("name,res", CASES)
+def test_culled_objects_change_no_pixel(request, scenes, name, res):
+    """Every object ``can_show`` culls leaves the frame as it is without it, and every object
+    ``tile_show`` culls from a tile leaves that tile's rows as they are (``render``'s ``shown``,
+    the compositor's own path); both tests cull most objects: neither is all-true."""
+    s = _scene(request, scenes, name, res)
     pose, pl, _ = _inputs(s, 60, seed=7)
-    tables = ray_tables(16)
+    tables, rows = ray_tables(res), culling.tile_rows(res)
     cams, slots = jnp.asarray(s.cams), jnp.asarray(s.slots)
     cell, yaw, pitch = _split(np.asarray(pose))
 
     def show_of(c, y, p, placement):
         sc, _, _ = view_scalars(tables, cams[c], y, p, slots, placement, 0)
-        return culling.can_show(tables, p, sc)
+        show = culling.can_show(tables, p, sc)
+        return show, culling.tile_show(tables, rows, sc, show)
 
-    show = np.asarray(jax.jit(jax.vmap(show_of))(jnp.asarray(cell), jnp.asarray(yaw), jnp.asarray(pitch), pl))
+    show, tile = jax.jit(jax.vmap(show_of))(jnp.asarray(cell), jnp.asarray(yaw), jnp.asarray(pitch), pl)
+    show, tile = np.asarray(show), np.asarray(tile)  # [B, O], [B, T, O]
     assert 0.3 < 1 - show.mean() < 0.95, f"culled fraction {1 - show.mean():.2f}: the test cannot tell"
+    from_tiles = show[:, None, :] & ~tile  # shown, but culled from a tile
+    assert tile.shape[1] == res // 8 and from_tiles.sum() > 40, "the tile test culls nothing to check"
     checked = 0
     for b in range(len(cell)):
         placement = jax.tree.map(lambda x: x[b], pl)
         none = render(s, int(cell[b]), int(yaw[b]), int(pitch[b]), placement, shown=np.zeros(7, bool))
-        for o in np.nonzero(~show[b])[0]:
+        for o in np.nonzero(~show[b] | from_tiles[b].any(0))[0]:
             alone = render(s, int(cell[b]), int(yaw[b]), int(pitch[b]), placement, shown=np.arange(7) == o)
-            where = f"frame {b} object {o}"
-            np.testing.assert_array_equal(alone.rgb, none.rgb, err_msg=where)
-            np.testing.assert_array_equal(alone.depth, none.depth, err_msg=where)
-            np.testing.assert_array_equal(alone.classes, none.classes, err_msg=where)
-            checked += 1
+            for t in range(tile.shape[1]) if show[b, o] else [None]:
+                if t is not None and tile[b, t, o]:
+                    continue
+                part = slice(None) if t is None else slice(t * rows, (t + 1) * rows)
+                where = f"frame {b} object {o} rows {part}"
+                np.testing.assert_array_equal(alone.rgb[part], none.rgb[part], err_msg=where)
+                np.testing.assert_array_equal(alone.depth[part], none.depth[part], err_msg=where)
+                np.testing.assert_array_equal(alone.classes[part], none.classes[part], err_msg=where)
+                checked += 1
     assert checked > 100
 
 
@@ -119,11 +129,10 @@ def test_sort_and_compaction_are_numpy_stable_argsort():
     place, order = jax.jit(culling.ascending, static_argnums=1)(jnp.asarray(count), 8)
     np.testing.assert_array_equal(np.asarray(order), np.argsort(count, kind="stable"))
     np.testing.assert_array_equal(np.asarray(order)[np.asarray(place)], np.arange(1000))
-    show = rng.random((50, 7)) < 0.4
-    sc = rng.random((50, 3, 7)).astype(np.float32)
-    got, n = jax.jit(culling.showable_first)(jnp.asarray(show), jnp.asarray(sc))
-    want = np.take_along_axis(sc, np.argsort(~show, axis=1, kind="stable")[:, None, :], axis=2)
-    np.testing.assert_array_equal(np.asarray(got), want)
+    show = rng.random((200, 7)) < 0.4
+    got, n = jax.jit(culling.showable_order)(jnp.asarray(show))
+    want = [[i for i in range(7) if row[i]] + [i for i in range(7) if not row[i]] for row in show]
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     np.testing.assert_array_equal(np.asarray(n), show.sum(1))
     # the work each frame's pass does: its chunk's largest count rounded up to a compiled size
     count = rng.integers(0, 8, 300).astype(np.int32)
@@ -136,6 +145,10 @@ def test_sort_and_compaction_are_numpy_stable_argsort():
     want = want[:300]
     np.testing.assert_array_equal(np.asarray(culling.composed(jnp.asarray(count), 7)), want)
     assert [culling.chunk_size(b) for b in (1, 16, 31, 128, 2048, 4096, 10 ** 6)] == [1, 1, 1, 8, 128, 128, 128]
+    # tiles: whole frames' worth of them per chunk
+    assert [culling.chunk_size(4 * b, 4) for b in (1, 128, 4096)] == [4, 32, 512]
+    tiled = culling.composed(jnp.asarray(np.concatenate([count, count])), 7, tiles=2)
+    assert tiled.shape == (600,) and set(np.unique(np.asarray(tiled))) <= set(culling.SIZES)
 
 
 def test_boxes_at_the_camera_plane():
@@ -159,6 +172,26 @@ def test_boxes_at_the_camera_plane():
     draw = jax.jit(lambda lo1, hi1: compose(tables, *blank, cam, yaw, pitch, lo1, hi1, rgb[:1], cls[:1])[0])
     drawn = [int((np.asarray(draw(lo[i:i + 1], hi[i:i + 1])) != 0).sum()) for i in range(3)]
     assert drawn[0] > 0 and drawn[1:] == [0, 0], drawn
+
+
+def test_a_box_at_the_near_plane_keeps_every_tile():
+    """A thin box reaching from 0.3 m to 0.01 m in front of the eye, a little below it: its near
+    corners are projected clamped at NEAR_CLAMP, so its corners' rectangle ends above row 24, yet
+    it draws down to the image's last rows.  ``tile_show`` keeps it in every tile."""
+    from gtajax.render.objects import V1, compose, object_scalars
+
+    tables = ray_tables(32)
+    cam = jnp.zeros(3, jnp.float32)
+    yaw, pitch = jnp.int32(0), jnp.int32(camera.START_PITCH)  # looking along +z, level
+    lo, hi = jnp.asarray([[-0.01, -0.02, 0.01]], jnp.float32), jnp.asarray([[0.01, -0.01, 0.3]], jnp.float32)
+    rgb, cls = jnp.full((1, 3), 200, jnp.int32), jnp.asarray(objects.OBJECT_CLASS_IDS[:1])
+    sc = object_scalars(tables, cam, yaw, pitch, lo, hi, rgb, cls)
+    show = culling.can_show(tables, pitch, sc)
+    assert bool(show[0]) and float(sc[V1, 0]) < 24
+    blank = jnp.zeros((32, 32), jnp.uint32), jnp.full((32, 32), jnp.inf, jnp.float32)
+    drawn = np.nonzero((np.asarray(compose(tables, *blank, cam, yaw, pitch, lo, hi, rgb, cls)[0]) != 0).any(1))[0]
+    assert drawn.max() >= 24, drawn  # it draws in the last tile, which its rectangle misses
+    assert np.asarray(culling.tile_show(tables, 8, sc, show))[:, 0].tolist() == [True] * 4
 
 
 def test_per_frame_turns_the_culling_off_while_tracing(request, scenes):

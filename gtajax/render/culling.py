@@ -3,22 +3,23 @@
 The pixel pass costs 14 operations per box and pixel (:func:`gtajax.render.objects.compose_scalars`)
 for each of the seven objects, but from a random pose about 1.5 of them can be in the frame on
 average (32 px, random poses and placements in kitchen_01, 05 and 10: 40 % of frames show none,
-1 % all seven).  A per-frame test cannot skip work under ``vmap``: every frame of the batch runs
-the same seven passes.  So the batch is scheduled as a whole:
+1 % all seven), and an object in the frame covers a few of its rows.  A per-frame test cannot
+skip work under ``vmap``: every frame of the batch runs the same seven passes.  So the batch is
+scheduled as a whole, in tiles of TILE_ROWS image rows:
 
-1. every frame's object scalars and which of its objects :func:`can_show` (a conservative test on
-   the box's projected corners);
-2. each frame's showable objects moved first, in their order (:func:`showable_first`) — the pass
+1. every frame's object scalars, which of its objects :func:`can_show` (a conservative test on
+   the box's projected corners), and in which of its tiles (:func:`tile_show`);
+2. each tile's showable objects first, in their order (:func:`showable_order`) — the pass
    composes in order and a tie (equal depth, equal anti-aliasing coverage) keeps the earlier box,
    so the order is what keeps the pixels bit-identical;
-3. the frames in ascending order of that count (a stable counting sort, :func:`ascending`), in
-   chunks; each chunk's pass composes as many objects as its last frame, the largest count in
-   the chunk, can show (a ``lax.switch`` over the compiled SIZES, rounding up), and its frames
-   are scattered back to their places in the batch.
+3. the tiles in ascending order of that count (a stable counting sort, :func:`ascending`), in
+   chunks; each chunk's pass composes as many objects as its last tile, the largest count in
+   the chunk, can show (a ``lax.switch`` over the compiled SIZES, rounding up), and its tiles
+   are scattered back to their places in the batch's frames.
 
-Objects past a frame's count in its chunk cannot show, so they change no pixel: the frames are the
-per-frame path's, bit for bit (``tests/test_culling.py``).  :func:`flat_batched` keeps this
-working under nested ``vmap`` by flattening the batch axes into one.
+Objects past a tile's count in its chunk cannot show in it, so they change none of its pixels:
+the frames are the per-frame path's, bit for bit (``tests/test_culling.py``).
+:func:`flat_batched` keeps this working under nested ``vmap`` by flattening the batch axes into one.
 """
 
 from __future__ import annotations
@@ -28,12 +29,14 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from gtajax.render.objects import F_HI, F_LO, U0, U1, V0, V1, Y_HI, Y_LO, _HIDDEN_Y
+from gtajax.render.objects import F_HI, F_LO, NEAR_CLAMP, U0, U1, V0, V1, Y_HI, Y_LO, Z_MIN, _HIDDEN_Y
 
 BEHIND = 0.01  # metres: a box wholly this far behind the camera plane is behind every ray
-MAX_CHUNK = 128  # frames per chunk of the sorted batch
+MAX_CHUNK = 128  # frames' worth of tiles per chunk of the sorted batch
 CHUNKS = 16  # chunks a batch is cut into, at least (smaller chunks for small batches)
+TILE_ROWS = 8  # image rows per tile (resolutions are multiples of 8; any other is one tile)
 # the object counts a chunk's pass is compiled for; a chunk takes the smallest one ≥ its largest
 # count (each size is one more compiled pass: 0–4 and 7 compiled the env step 0.3 s slower than
 # these, all eight 1 s slower, at the same speed within 2 % at 256 and 4096 envs)
@@ -62,21 +65,43 @@ def can_show(tables, pitch, sc):
     return (sc[Y_LO] < _HIDDEN_Y / 2) & (z_max >= -BEHIND) & rect
 
 
-def showable_first(show, sc):
-    """(sc with every frame's showable boxes first, both groups in their order; count [B]):
-    ``show`` bool [B, O], ``sc`` [B, R, O].  Selects, not a sort: O is small."""
+def tile_rows(resolution: int) -> int:
+    """Image rows per tile at ``resolution``: TILE_ROWS where it divides it, else the whole frame."""
+    return TILE_ROWS if resolution % TILE_ROWS == 0 else resolution
+
+
+def tile_show(tables, rows: int, sc, show):
+    """bool [T, O]: whether each box of ``sc`` ([NUM_SCALARS, O]) that ``show``s ([O],
+    :func:`can_show`) may change a pixel of each tile of ``rows`` image rows.  False only where it
+    provably cannot: a box whose corners are all at least NEAR_CLAMP in front of the camera plane
+    is projected without clamping, so its image lies within its corners' bounding rectangle
+    [V0, V1]; a pixel-centre hit in row r needs V0 ≤ r + ½ ≤ V1 and the anti-aliasing coverage of
+    row r needs V0 < r + 1 and V1 > r, so a tile of rows r0 … r0 + rows − 1 needs V1 ≥ r0 and
+    V0 ≤ r0 + rows (the half-pixel margins absorb rounding between the rays and the projection).
+    A box with a nearer corner is kept in every tile: clamped corners bound only the image's outer
+    edges (:func:`can_show`)."""
+    r0 = (jnp.arange(tables.resolution // rows) * rows).astype(jnp.float32)[:, None]
+    near = sc[Z_MIN] < NEAR_CLAMP
+    overlap = (sc[V1][None, :] >= r0) & (sc[V0][None, :] <= r0 + rows)
+    return show[None, :] & (overlap | near[None, :])
+
+
+def showable_order(show):
+    """(columns int32 [B, O], count [B]): for ``show`` bool [B, O], each row's showable columns
+    first, then the others, both groups in their order (a stable argsort of ``~show``); how many
+    show.  Read from a table of every pattern of ``show`` (2^O rows, O is small)."""
     o = show.shape[1]
-    before = jnp.cumsum(show, axis=1)  # showable boxes up to and including each
-    count = before[:, -1]
-    k = jnp.arange(o)[None, :]
-    place = jnp.where(show, before - 1, count[:, None] + k - before)  # [B, O]: each box's new column
-    cols = []
-    for j in range(o):
-        col = sc[:, :, 0]
-        for i in range(1, o):
-            col = jnp.where((place[:, i] == j)[:, None], sc[:, :, i], col)
-        cols.append(col)
-    return jnp.stack(cols, axis=2), count
+    code = jnp.sum(show.astype(jnp.int32) << jnp.arange(o, dtype=jnp.int32)[None, :], axis=1)
+    columns, counts = _order_table(o)
+    return jnp.asarray(columns)[code], jnp.asarray(counts)[code]
+
+
+@functools.lru_cache(maxsize=None)
+def _order_table(o: int):
+    """NumPy (columns [2^O, O], count [2^O]): :func:`showable_order` of every ``show`` pattern,
+    bit i of the row index = box i shows."""
+    show = (np.arange(2 ** o)[:, None] >> np.arange(o)[None, :]) & 1
+    return np.argsort(1 - show, axis=1, kind="stable").astype(np.int32), show.sum(1).astype(np.int32)
 
 
 def ascending(count, num_values: int):
@@ -92,48 +117,51 @@ def ascending(count, num_values: int):
     return place, order
 
 
-def chunk_size(batch: int) -> int:
-    """Frames per chunk: a power of two, about batch / CHUNKS, at most MAX_CHUNK."""
+def chunk_size(batch: int, tiles: int = 1) -> int:
+    """Units per chunk of a batch of ``batch`` units, ``tiles`` per frame: a power of two of
+    frames, about batch / tiles / CHUNKS and at most MAX_CHUNK, times ``tiles``."""
     c = 1
-    while c * 2 <= min(MAX_CHUNK, batch // CHUNKS):
+    while c * 2 <= min(MAX_CHUNK, batch // tiles // CHUNKS):
         c *= 2
-    return c
+    return c * tiles
 
 
-def culled_frames(pixels, show, sc, per_frame, shared, out_like):
-    """The batch's frames, each composed over its showable objects only.
+def culled_frames(pass_of, count, num_objects: int, shared, out_like, tiles: int = 1):
+    """The batch's units (tiles, or whole frames), each composed over its showable objects only.
 
     Args:
-      pixels: ``pixels(shared, per_frame_chunk, sc_chunk)`` → a pytree of [C, …] arrays: the
-        pass over a chunk, composing the boxes of ``sc_chunk`` [C, R, k] in column order.
-      show: bool [B, O] (:func:`can_show`); sc: [B, R, O] the boxes' scalars.
-      per_frame: pytree of [B, …] arrays the pass reads per frame; shared: its other arguments.
-      out_like: pytree of ShapeDtypeStructs of one frame's outputs.
+      pass_of: ``pass_of(k, shared, ids)`` → a pytree of [C, …] arrays: the pass over the units
+        ``ids`` [C] (an id ≥ B is padding: clip its reads), composing each unit's first ``k``
+        showable objects in their order (:func:`showable_order`).
+      count: int [B], each unit's showable objects; num_objects: the most there can be.
+      shared: the pass's other arguments.
+      out_like: pytree of ShapeDtypeStructs of one unit's outputs.
+      tiles: units per frame (the chunks hold whole frames' worth of them).
     """
-    b, o = show.shape
-    sc, count = showable_first(show, sc)
-    order, branch, sizes = schedule(count, o)
+    b = count.shape[0]
+    order, branch, sizes = schedule(count, num_objects, tiles)
     chunks = branch.shape[0]
     c = order.shape[0] // chunks
-    branches = [functools.partial(_chunk, pixels, k) for k in sizes]
+    branches = [functools.partial(pass_of, k) for k in sizes]
 
     def one_chunk(j, out):
         ids = jax.lax.dynamic_slice_in_dim(order, j * c, c)
-        take = lambda x: jnp.take(x, ids, axis=0, mode="clip")  # noqa: E731
-        frames = jax.lax.switch(branch[j], branches, shared, jax.tree.map(take, per_frame), take(sc))
-        return jax.tree.map(lambda a, f: a.at[ids].set(f, mode="drop", unique_indices=True), out, frames)
+        # not fenced: the scatter writes the pass's pixels straight into the batch's frames (a
+        # fenced pass, then a scatter of its buffer, was 9 % slower on 2 devices, 3 % on 1)
+        units = jax.lax.switch(branch[j], branches, shared, ids)
+        return jax.tree.map(lambda a, f: a.at[ids].set(f, mode="drop", unique_indices=True), out, units)
 
     out = jax.tree.map(lambda s: jnp.zeros((b,) + s.shape, s.dtype), out_like)
     return jax.lax.fori_loop(0, chunks, one_chunk, out)
 
 
-def schedule(count, num_objects: int):
-    """(order [chunks · C], branch [chunks], sizes): the frames in ascending count, padded to whole
-    chunks (padding frames, index ≥ B, count 0: they sort among the frames that show nothing;
+def schedule(count, num_objects: int, tiles: int = 1):
+    """(order [chunks · C], branch [chunks], sizes): the units in ascending count, padded to whole
+    chunks (padding units, index ≥ B, count 0: they sort among the units that show nothing;
     their reads are clipped, their writes dropped), and the index into ``sizes`` of the pass each
     chunk runs, the smallest size that holds its largest count."""
     b = count.shape[0]
-    c = chunk_size(b)
+    c = chunk_size(b, tiles)
     chunks = -(-b // c)
     count = jnp.concatenate([count, jnp.zeros(chunks * c - b, count.dtype)])
     _, order = ascending(count, num_objects + 1)
@@ -143,13 +171,13 @@ def schedule(count, num_objects: int):
     return order, jnp.asarray(fit, jnp.int32)[largest], sizes
 
 
-def composed(count, num_objects: int):
-    """float32 [B]: how many objects each frame's pass composes under :func:`schedule` (its
+def composed(count, num_objects: int, tiles: int = 1):
+    """float32 [B]: how many objects each unit's pass composes under :func:`schedule` (its
     chunk's size): the pass's work, which XLA's cost analysis, counting a ``switch`` at its
     largest branch, cannot see (``benchmarks/bench_env.py``'s limits)."""
     b = count.shape[0]
-    order, branch, sizes = schedule(count, num_objects)
-    per_slot = jnp.repeat(jnp.asarray(sizes, jnp.float32)[branch], chunk_size(b))
+    order, branch, sizes = schedule(count, num_objects, tiles)
+    per_slot = jnp.repeat(jnp.asarray(sizes, jnp.float32)[branch], chunk_size(b, tiles))
     return jnp.zeros(order.shape[0], jnp.float32).at[order].set(per_slot)[:b]
 
 
@@ -189,12 +217,6 @@ def per_frame():
         yield
     finally:
         _PER_FRAME = saved
-
-
-def _chunk(pixels, k, shared, per_frame, sc):
-    # not fenced: the scatter writes the pass's pixels straight into the batch's frames (a fenced
-    # pass, then a scatter of its buffer, was 9 % slower on 2 devices, 3 % on 1)
-    return pixels(shared, per_frame, sc[:, :, :k])
 
 
 def flat_batched(fn):

@@ -94,14 +94,27 @@ def view_scalars(tables, cam, yaw, pitch, slots, placement: Placement, target):
     return sc, sc[:, target], cls[target]
 
 
-def view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls):
+def static_tile(cache_rgbc, cache_depth, pose, t, rows: int, resolution: int):
+    """Rows ``t·rows … t·rows + rows − 1`` of :func:`static_cached`'s frame, [rows, W] each: a
+    row of the caches seen as one row per tile (a free reshape)."""
+    i = pose * (resolution // rows) + t
+    return (cache_rgbc.reshape(-1, rows * resolution)[i].reshape(rows, resolution),
+            cache_depth.reshape(-1, rows * resolution)[i].reshape(rows, resolution))
+
+
+def view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls,
+                tile=None):
     """One frame's pixels from its boxes' scalars ``sc`` [NUM_SCALARS, k] (any k of them, composed
     in column order) and the target's: the target's mask is its class in the composed frame plus
-    its subpixel label (:func:`target_mask`)."""
-    rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+    its subpixel label (:func:`target_mask`).  With ``tile = (t, rows)`` only the frame's rows
+    ``t·rows … t·rows + rows − 1``, the same pixels."""
+    if tile is None:
+        rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+    else:
+        rgbc, depth = static_tile(cache_rgbc, cache_depth, pose, *tile, resolution)
     if sc.shape[1]:
-        rgbc, depth = compose_scalars(tables, rgbc, depth, pitch, sc)
-    mask = ((rgbc >> 24).astype(jnp.int32) == target_cls) | subpixel_pixel(tables, depth, target_sc)
+        rgbc, depth = compose_scalars(tables, rgbc, depth, pitch, sc, tile=tile)
+    mask = ((rgbc >> 24).astype(jnp.int32) == target_cls) | subpixel_pixel(tables, depth, target_sc, tile)
     px = pack_frame(rgbc, depth, mask)
     return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
 
@@ -139,19 +152,35 @@ def _view(resolution: int, with_classes: bool):
 
 
 def _culled(tables, pixels, shared, per_frame):
-    """A batch of frames (every ``per_frame`` leaf [B, …]) by ``gtajax.render.culling``."""
+    """A batch of frames (every ``per_frame`` leaf [B, …]) by ``gtajax.render.culling``, in tiles of
+    ``culling.tile_rows`` image rows."""
     cache_rgbc, cache_depth = shared
     pose, cam, yaw, pitch, slots, placement, target = per_frame
+    n, b = tables.resolution, pose.shape[0]
+    rows = culling.tile_rows(n)
+    tiles = n // rows
     sc, target_sc, target_cls = jax.vmap(functools.partial(view_scalars, tables))(cam, yaw, pitch, slots,
                                                                                    placement, target)
     show = jax.vmap(functools.partial(culling.can_show, tables))(pitch, sc)
-    out_like = jax.eval_shape(pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0], target_sc[0], target_cls[0])
+    show = jax.vmap(functools.partial(culling.tile_show, tables, rows))(sc, show)  # [B, T, O]
+    columns, count = culling.showable_order(show.reshape(b * tiles, -1))
+    boxes = jnp.swapaxes(sc, 1, 2)  # [B, O, NUM_SCALARS]: a box's scalars in one row, for the gathers
 
-    def chunk(shared, frame, sc):
-        pose, pitch, target_sc, target_cls = frame
-        return jax.vmap(pixels, in_axes=(None, None, 0, 0, 0, 0, 0))(*shared, pose, pitch, sc, target_sc, target_cls)
+    def tile_pixels(cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls, t):
+        return pixels(cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls, tile=(t, rows))
 
-    return culling.culled_frames(chunk, show, sc, (pose, pitch, target_sc, target_cls), shared, out_like)
+    def pass_of(k, shared, ids):
+        f = jnp.minimum(ids // tiles, b - 1)  # padding ids (≥ B·T) read the last frame
+        take = lambda x: jnp.take(x, f, axis=0)  # noqa: E731
+        cols = jnp.take(columns, jnp.minimum(ids, b * tiles - 1), axis=0)[:, :k]
+        sck = jnp.swapaxes(boxes[f[:, None], cols], 1, 2)  # [C, NUM_SCALARS, k]: the tile's first k boxes
+        return jax.vmap(tile_pixels, in_axes=(None, None, 0, 0, 0, 0, 0, 0))(
+            *shared, take(pose), take(pitch), sck, take(target_sc), take(target_cls), ids % tiles)
+
+    tile_like = jax.eval_shape(tile_pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0][:, :0], target_sc[0],
+                               target_cls[0], jnp.int32(0))
+    out = culling.culled_frames(pass_of, count, sc.shape[2], shared, tile_like, tiles)
+    return jax.tree.map(lambda y: y.reshape((b, n) + y.shape[2:]), out)
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cached"))

@@ -36,6 +36,7 @@ from gtajax.render.packed import fenced, materialize
 from gtajax.render.shading import FACE_SHADE, pack, shade_rgb
 
 AA_MAX_PIXELS = 2.5  # objects narrower than this (in pixels) blend their coverage into the colour
+NEAR_CLAMP = 0.05  # metres: a corner nearer the camera plane than this is projected as if this far
 
 
 def _inverse(d):
@@ -107,7 +108,7 @@ def _stack(xs):
     return jnp.concatenate([x[None] for x in xs])
 
 
-def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool = True):
+def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool = True, tile=None):
     """The per-pixel pass: the boxes of ``sc`` (:func:`object_scalars`, [NUM_SCALARS, O]) onto a
     frame, in column order.
 
@@ -122,12 +123,15 @@ def compose_scalars(tables: RayTables, rgbc, depth, pitch, sc, antialias: bool =
     Anti-aliasing keeps, per pixel, the strongest small-box coverage and that box's nearest
     depth, and blends it at the end only where nothing nearer covers the pixel centre.
 
+    ``tile = (t, rows)``: ``rgbc`` and ``depth`` are the frame's rows ``t·rows … t·rows + rows − 1``
+    only (``rows`` a Python int dividing the resolution, ``t`` an int, traced or not), with the
+    same pixels as those rows of the whole frame.
+
     Returns (rgbc, depth)."""
-    n = tables.resolution
-    ln = _lines(tables, pitch, sc)
+    ln = _lines(tables, pitch, sc, tile)
     # anti-aliasing: the strongest small-object coverage per pixel, blended once at the end
-    aa_w = jnp.zeros((n, n), jnp.float32)
-    aa_z = jnp.full((n, n), jnp.inf, jnp.float32)
+    aa_w = jnp.zeros(rgbc.shape, jnp.float32)
+    aa_z = jnp.full(rgbc.shape, jnp.inf, jnp.float32)
     aa_px = rgbc
     for o in range(sc.shape[1]):
         c = lambda k: ln[k][o][None, :]  # noqa: E731  (a column line, broadcast down the rows)
@@ -164,37 +168,58 @@ def owner_of(rgbc, cls):
 (_CN, _CF, _CPX, _CCOV, _RN, _RF, _RPX, _RCOV) = range(8)
 
 
-def _lines(tables: RayTables, pitch, sc):
-    """8 [O, n] arrays (float32, the two colour lines uint32), one fenced computation: per box and
-    image column, the column slab's near/far ray parameter, the lateral face's colour and the
-    horizontal anti-aliasing coverage; per row, the forward∩vertical slab's near/far, the colour of
-    the face it enters by, and the vertical coverage (zero unless the box is SMALL)."""
-    return fenced(functools.partial(_lines_body, tables))(pitch, sc)
+def _lines(tables: RayTables, pitch, sc, tile=None):
+    """8 arrays (float32, the two colour lines uint32), one fenced computation: per box and
+    image column ([O, n]), the column slab's near/far ray parameter, the lateral face's colour and
+    the horizontal anti-aliasing coverage; per row ([O, n], or [O, rows] of a ``tile``), the
+    forward∩vertical slab's near/far, the colour of the face it enters by, and the vertical
+    coverage (zero unless the box is SMALL)."""
+    if tile is None:
+        return fenced(functools.partial(_lines_body, tables, None))(pitch, sc)
+    t, rows = tile
+    return fenced(functools.partial(_lines_body, tables, rows))(pitch, sc, t)
 
 
-def _lines_body(tables, pitch, sc):
+def _row_table(table, pitch, t, rows):
+    """A per-(pitch, row) table's row line [1, n] at ``pitch``, or a tile's [1, rows] (the same
+    values: a reshape, then one row)."""
+    table = jnp.asarray(table)
+    if rows is None:
+        return table[pitch][None, :]
+    return table.reshape(table.shape[0], -1, rows)[pitch, t][None, :]
+
+
+def _tile_rows(n: int, t, rows):
+    """The image rows of a tile (all n without one), int32 [rows]."""
+    return jnp.arange(n, dtype=jnp.int32) if rows is None else t * rows + jnp.arange(rows, dtype=jnp.int32)
+
+
+def _lines_body(tables, rows, pitch, sc, t=None):
     n = tables.resolution
     bits = jax.lax.bitcast_convert_type(sc, jnp.uint32)
     s = lambda k: sc[k][:, None]  # noqa: E731  [O, 1]
     b = lambda k: bits[k][:, None]  # noqa: E731
     iu = jnp.asarray(tables.inv_u)[None, :]
-    ifw = jnp.asarray(tables.inv_fwd)[pitch][None, :]
-    iup = jnp.asarray(tables.inv_up)[pitch][None, :]
+    ifw = _row_table(tables.inv_fwd, pitch, t, rows)
+    iup = _row_table(tables.inv_up, pitch, t, rows)
     u_pos = jnp.asarray(tables.u > 0)[None, :]
-    up_pos = jnp.asarray(tables.up > 0)[pitch][None, :]
-    fw_pos = jnp.asarray(tables.fwd > 0)[pitch][None, :]
+    up_pos = _row_table(tables.up > 0, pitch, t, rows)
+    fw_pos = _row_table(tables.fwd > 0, pitch, t, rows)
     idx = jnp.arange(n, dtype=jnp.float32)[None, :]
+    ridx = _tile_rows(n, t, rows).astype(jnp.float32)[None, :]
     cn, cf = _interval(s(LAT_LO) * iu, s(LAT_HI) * iu)
     fn, ff = _interval(s(F_LO) * ifw, s(F_HI) * ifw)
     vn, vf = _interval(s(Y_LO) * iup, s(Y_HI) * iup)
     c_px = jnp.where(u_pos, b(COL_POS), b(COL_NEG))
     r_px = jnp.where(vn >= fn, jnp.where(up_pos, b(VERT_POS), b(VERT_NEG)), jnp.where(fw_pos, b(FWD_POS), b(FWD_NEG)))
     c_cov = jnp.clip(jnp.minimum(s(U1), idx + 1) - jnp.maximum(s(U0), idx), 0.0, 1.0)
-    r_cov = jnp.clip(jnp.minimum(s(V1), idx + 1) - jnp.maximum(s(V0), idx), 0.0, 1.0) * s(SMALL)
+    r_cov = jnp.clip(jnp.minimum(s(V1), ridx + 1) - jnp.maximum(s(V0), ridx), 0.0, 1.0) * s(SMALL)
     # cn ≥ 0: with the camera never inside a shown box (object_scalars), near ≤ 0 only for a box
     # behind the camera, whose far < 0 then fails near ≤ far — the pixel pass needs no near > 0 test
-    rows = [jnp.maximum(cn, 0.0), cf, c_px, c_cov, jnp.maximum(fn, vn), jnp.minimum(ff, vf), r_px, r_cov]
-    return tuple(jnp.broadcast_to(x, cn.shape) for x in rows)
+    cols = [jnp.maximum(cn, 0.0), cf, c_px, c_cov]
+    lines = [jnp.maximum(fn, vn), jnp.minimum(ff, vf), r_px, r_cov]
+    row_shape = (sc.shape[1], ridx.shape[1])
+    return tuple(jnp.broadcast_to(x, cn.shape) for x in cols) + tuple(jnp.broadcast_to(x, row_shape) for x in lines)
 
 
 def _interval(t1, t2):
@@ -258,14 +283,16 @@ def subpixel_label(tables: RayTables, depth, cam, yaw, pitch, lo, hi):
     return subpixel_pixel(tables, depth, s)
 
 
-def subpixel_pixel(tables: RayTables, depth, s):
+def subpixel_pixel(tables: RayTables, depth, s, tile=None):
     """:func:`subpixel_label` from the box's scalars ``s`` [NUM_SCALARS] (its projected rectangle,
-    nearest depth and SMALL flag; its colours do not matter)."""
+    nearest depth and SMALL flag; its colours do not matter); with ``tile = (t, rows)`` the
+    tile's rows of it (``depth`` those rows, as :func:`compose_scalars`)."""
     n = tables.resolution
     r = jnp.where(s[SMALL] > 0, jnp.floor((s[V0] + s[V1]) / 2).astype(jnp.int32), -1)
     c = jnp.floor((s[U0] + s[U1]) / 2).astype(jnp.int32)
     idx = jnp.arange(n, dtype=jnp.int32)
-    return (idx == r)[:, None] & (idx == c)[None, :] & (s[Z_MIN] < depth)
+    ridx = idx if tile is None else _tile_rows(n, *tile)
+    return (ridx == r)[:, None] & (idx == c)[None, :] & (s[Z_MIN] < depth)
 
 
 def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
@@ -280,14 +307,14 @@ def _projected_rect(tables, lat_lo, lat_hi, f_lo, f_hi, y_lo, y_hi, ct, st):
             for y in (y_lo, y_hi):
                 z = ct * f - st * y  # optical-axis depth
                 yc = st * f + ct * y
-                zz = jnp.maximum(z, 0.05)
+                zz = jnp.maximum(z, NEAR_CLAMP)
                 us.append(lat / zz * scale + n / 2)
                 vs.append(n / 2 - yc / zz * scale)
                 zs.append(z)
     mn = lambda xs: functools.reduce(jnp.minimum, xs)  # noqa: E731  (elementwise chains, not reductions)
     mx = lambda xs: functools.reduce(jnp.maximum, xs)  # noqa: E731
     u0, u1, v0, v1, z_min = mn(us), mx(us), mn(vs), mx(vs), mn(zs)
-    small = (z_min > 0.05) & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
+    small = (z_min > NEAR_CLAMP) & ((u1 - u0) < AA_MAX_PIXELS) & ((v1 - v0) < AA_MAX_PIXELS)
     return u0, u1, v0, v1, z_min, small
 
 
