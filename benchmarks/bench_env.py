@@ -248,9 +248,10 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
     "bytes accessed" counts every post-fusion op's operands and result and ignores caches: an
     upper bound on the traffic, whose fraction may exceed 1 when the working set stays in cache.
     The frame's pass composes only the objects that can show (``gtajax.render.culling``), which
-    XLA's count cannot see: it is interpolated between the step compiled with no object and with
-    all seven, at the mean the pass composes (``objects_composed_per_frame``);
-    ``flops_per_step_all_objects`` is XLA's own count.  The bytes are those of the step traced
+    XLA's count cannot see: the FLOPs are the culled step's with no object composed plus the
+    objects' share of the per-frame pass's (every frame with all seven, less with none), at the
+    mean the culled pass composes per frame's worth of tiles (``objects_composed_per_frame``);
+    ``flops_per_step_all_objects`` is the per-frame pass's own count.  The bytes are those of the step traced
     with the per-frame pass (``culling.per_frame``): XLA counts a gather's whole operand, and the
     culled pass gathers from the frame cache once per chunk."""
     from benchmarks.bench_machine import measure
@@ -266,30 +267,33 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
         params = jax.device_put(params, NamedSharding(mesh, P()))
     fn = rollout_fn(env, steps, mesh)
     key = jax.random.PRNGKey(1)
-    cost = program_cost(fn.lower(key, states, params).compile())
-    with culling.only_sizes((0,)):  # the same step with no object composed
-        bare = program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())
-    with culling.per_frame():  # and with every frame's own pass, whose gathers XLA counts once
-        whole = program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())
+    compiled = lambda: program_cost(rollout_fn(env, steps, mesh).lower(key, states, params).compile())  # noqa: E731
+    with culling.only_sizes((0,)):  # the culled step with no object composed: no chunk loop
+        bare = compiled()
+    with culling.per_frame():  # every frame's own pass, all seven objects, whose gathers XLA counts once
+        whole = compiled()
+        with culling.only_sizes((0,)):  # and none
+            whole_bare = compiled()
     nd = 1 if mesh is None else mesh.size
     n = batch * steps
     pixels = env.config.resolution ** 2
-    # XLA counts the culled pass's switch at its largest branch, all seven objects; the objects
-    # the pass composes are linear in its cost, so the step's FLOPs are the bare step's plus that
-    # share of the seven, at the mean composed on frames after `steps` random steps.  Its bytes
-    # count the frame cache (every gather's whole operand) once per chunk: the bytes are the
-    # per-frame pass's, the frame cache counted once per step as before culling
+    # XLA counts the culled pass's loop once (it starts where the chunks with objects do, a
+    # count known at run time) and its switch at the largest branch, so the objects' FLOPs are
+    # the per-frame pass's (every frame all seven, minus none) at the share of them the culled
+    # pass composes on frames after `steps` random steps, on top of the culled step without
+    # objects.  Its bytes count the frame cache (every gather's whole operand) once per chunk:
+    # the bytes are the per-frame pass's, the frame cache counted once per step as before culling
     composed = composed_objects(env, fn(key, states, params)[0], params, nd)
     share = composed / objects.NUM_CATEGORIES
-    flops = (bare["flops"] + share * (cost["flops"] - bare["flops"])) * nd / n
+    flops = (bare["flops"] + share * (whole["flops"] - whole_bare["flops"])) * nd / n
     nbytes = whole["bytes accessed"] * nd / n
     m = measure(n=512, mem_mb=32, repeats=2, devices=jax.devices()) if quick else \
         measure(n=2048, mem_mb=512, repeats=5, devices=jax.devices())
     gflops, gbs = flops * sps / 1e9, nbytes * sps / 1e9
     return {"batch": batch, "devices": nd, "steps_per_s": sps, "flops_per_step": flops, "bytes_per_step": nbytes,
-            "objects_composed_per_frame": composed, "flops_per_step_all_objects": cost["flops"] * nd / n,
+            "objects_composed_per_frame": composed, "flops_per_step_all_objects": whole["flops"] * nd / n,
             "flops_per_pixel": flops / pixels, "bytes_per_pixel": nbytes / pixels,
-            "loop_aware": cost["loop_aware"], "matmul_gflops": m["matmul_gflops"],
+            "loop_aware": whole["loop_aware"], "matmul_gflops": m["matmul_gflops"],
             "elementwise_gflops": m["elementwise_gflops"], "memory_gb_per_s": m["memory_gb_per_s"],
             "gflops_achieved": gflops, "flop_fraction": gflops / m["matmul_gflops"],
             "elementwise_fraction": gflops / m["elementwise_gflops"], "gb_per_s_achieved": gbs,

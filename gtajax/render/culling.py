@@ -12,10 +12,11 @@ scheduled as a whole, in tiles of TILE_ROWS image rows:
 2. each tile's showable objects first, in their order (:func:`showable_order`) — the pass
    composes in order and a tie (equal depth, equal anti-aliasing coverage) keeps the earlier box,
    so the order is what keeps the pixels bit-identical;
-3. the tiles in ascending order of that count (a stable counting sort, :func:`ascending`), in
-   chunks; each chunk's pass composes as many objects as its last tile, the largest count in
-   the chunk, can show (a ``lax.switch`` over the compiled SIZES, rounding up), and its tiles
-   are scattered back to their places in the batch's frames.
+3. the whole batch's static frames, which are the pixels of every tile that shows no object;
+4. the tiles in ascending order of that count (a stable counting sort, :func:`ascending`), in
+   chunks, those that show nothing skipped; each chunk's pass composes as many objects as its
+   last tile, the largest count in the chunk, can show (a ``lax.switch`` over the compiled
+   SIZES, rounding up), and its tiles are scattered over their places in the static frames.
 
 Objects past a tile's count in its chunk cannot show in it, so they change none of its pixels:
 the frames are the per-frame path's, bit for bit (``tests/test_culling.py``).
@@ -126,7 +127,7 @@ def chunk_size(batch: int, tiles: int = 1) -> int:
     return c * tiles
 
 
-def culled_frames(pass_of, count, num_objects: int, shared, out_like, tiles: int = 1):
+def culled_frames(pass_of, count, num_objects: int, shared, out_like, tiles: int = 1, base=None):
     """The batch's units (tiles, or whole frames), each composed over its showable objects only.
 
     Args:
@@ -137,22 +138,33 @@ def culled_frames(pass_of, count, num_objects: int, shared, out_like, tiles: int
       shared: the pass's other arguments.
       out_like: pytree of ShapeDtypeStructs of one unit's outputs.
       tiles: units per frame (the chunks hold whole frames' worth of them).
+      base: optional pytree of [B, …]: every unit's outputs were it to show nothing, what
+        ``pass_of(0, …)`` gives.  The units that show nothing then take it as it is and the loop
+        runs only the chunks with objects (they sort first, so the loop starts after them), which
+        overwrite theirs.  A pass that writes the whole batch at once costs less than gathering,
+        passing and scattering most of it chunk by chunk (docs/performance_notes.md).
     """
     b = count.shape[0]
     order, branch, sizes = schedule(count, num_objects, tiles)
     chunks = branch.shape[0]
     c = order.shape[0] // chunks
-    branches = [functools.partial(pass_of, k) for k in sizes]
+    skip = base is not None and sizes[0] == 0  # the base holds the units that show nothing
+    branches = [functools.partial(pass_of, k) for k in sizes[int(skip):]]
 
     def one_chunk(j, out):
         ids = jax.lax.dynamic_slice_in_dim(order, j * c, c)
         # not fenced: the scatter writes the pass's pixels straight into the batch's frames (a
         # fenced pass, then a scatter of its buffer, was 9 % slower on 2 devices, 3 % on 1)
-        units = jax.lax.switch(branch[j], branches, shared, ids)
+        units = jax.lax.switch(branch[j] - int(skip), branches, shared, ids)
         return jax.tree.map(lambda a, f: a.at[ids].set(f, mode="drop", unique_indices=True), out, units)
 
-    out = jax.tree.map(lambda s: jnp.zeros((b,) + s.shape, s.dtype), out_like)
-    return jax.lax.fori_loop(0, chunks, one_chunk, out)
+    if not skip:
+        out = base if base is not None else jax.tree.map(lambda s: jnp.zeros((b,) + s.shape, s.dtype), out_like)
+        return jax.lax.fori_loop(0, chunks, one_chunk, out)
+    if not branches:
+        return base
+    # the chunks of units that show nothing come first (ascending counts): start after them
+    return jax.lax.fori_loop(jnp.sum(branch == 0), chunks, one_chunk, base)
 
 
 def schedule(count, num_objects: int, tiles: int = 1):
@@ -186,15 +198,22 @@ _ONLY_SIZES = None  # only_sizes(): the compiled sizes verbatim
 
 @contextlib.contextmanager
 def only_sizes(sizes: tuple[int, ...]):
-    """Compile every chunk's pass with exactly ``sizes`` (e.g. ``(0,)``: no object at all) for
-    what is traced inside the block.  For cost accounting only: a frame with more showable objects than
-    the largest size is drawn without the rest."""
+    """Compile every chunk's pass with exactly ``sizes`` (e.g. ``(0,)``: no object at all), and the
+    per-frame path with the largest of them, for what is traced inside the block.  For cost
+    accounting only: a frame with more showable objects than the largest size is drawn without
+    the rest."""
     global _ONLY_SIZES
     saved, _ONLY_SIZES = _ONLY_SIZES, tuple(sizes)
     try:
         yield
     finally:
         _ONLY_SIZES = saved
+
+
+def most_composed(num_objects: int) -> int:
+    """How many of a frame's ``num_objects`` the per-frame path composes: all, but inside
+    :func:`only_sizes`."""
+    return min(num_objects, max(_ONLY_SIZES)) if _ONLY_SIZES else num_objects
 
 
 _PER_FRAME = False  # per_frame(): the batch rule traces the per-frame path instead

@@ -129,10 +129,11 @@ def _view(resolution: int, with_classes: bool):
     def one(cache_rgbc, cache_depth, per_frame):
         pose, cam, yaw, pitch, slots, placement, target = per_frame
         sc, target_sc, target_cls = view_scalars(tables, cam, yaw, pitch, slots, placement, target)
-        return pixels(cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls)
+        return pixels(cache_rgbc, cache_depth, pose, pitch, sc[:, :culling.most_composed(sc.shape[1])], target_sc,
+                      target_cls)
 
     single = fenced(one)
-    batch = culling.flat_batched(functools.partial(_culled, tables, pixels))
+    batch = culling.flat_batched(functools.partial(_culled, tables, pixels, with_classes))
 
     @jax.custom_batching.custom_vmap
     def view(cache_rgbc, cache_depth, per_frame):
@@ -151,7 +152,7 @@ def _view(resolution: int, with_classes: bool):
     return view
 
 
-def _culled(tables, pixels, shared, per_frame):
+def _culled(tables, pixels, with_classes, shared, per_frame):
     """A batch of frames (every ``per_frame`` leaf [B, …]) by ``gtajax.render.culling``, in tiles of
     ``culling.tile_rows`` image rows."""
     cache_rgbc, cache_depth = shared
@@ -179,8 +180,20 @@ def _culled(tables, pixels, shared, per_frame):
 
     tile_like = jax.eval_shape(tile_pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0][:, :0], target_sc[0],
                                target_cls[0], jnp.int32(0))
-    out = culling.culled_frames(pass_of, count, sc.shape[2], shared, tile_like, tiles)
+    base = jax.vmap(functools.partial(static_view, resolution=n, with_classes=with_classes), in_axes=(None, None, 0))(
+        cache_rgbc, cache_depth, pose)
+    base = jax.tree.map(lambda y: y.reshape((b * tiles, rows) + y.shape[2:]), base)
+    out = culling.culled_frames(pass_of, count, sc.shape[2], shared, tile_like, tiles, base=base)
     return jax.tree.map(lambda y: y.reshape((b, n) + y.shape[2:]), out)
+
+
+def static_view(cache_rgbc, cache_depth, pose, resolution: int, with_classes: bool):
+    """The frame of a pose with no object in it: its packed static pixels, whose target mask is
+    empty (no static voxel has an object class, and a target that shows in none of a frame's
+    tiles puts its subpixel label in none of them: ``culling.tile_show``)."""
+    rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
+    px = pack_frame(rgbc, depth, jnp.zeros(rgbc.shape, bool))
+    return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cached"))
