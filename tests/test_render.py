@@ -552,3 +552,15 @@ def test_view_command_refuses_bad_input_before_the_build(args, words, tmp_path, 
     for w in words:
         assert w in err[0], err[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pitch_tables_are_xlas_cos_and_sin():
+    """The compositor reads each pitch's cosine and sine from tables (NumPy's, float32); they must
+    be the values XLA computes from the angle inside a compiled step, as the compositor did before
+    the tables, or every projected rectangle, anti-aliasing weight and culling test would move."""
+    t = ray_tables(32)
+    pitch = jnp.asarray(np.tile(np.arange(len(t.pitch)), 64).astype(np.int32))
+    cos, sin = jax.jit(lambda p: (jnp.cos(jnp.asarray(t.pitch)[p]), jnp.sin(jnp.asarray(t.pitch)[p])))(pitch)
+    np.testing.assert_array_equal(np.asarray(cos), t.cos_pitch[np.asarray(pitch)])
+    np.testing.assert_array_equal(np.asarray(sin), t.sin_pitch[np.asarray(pitch)])
+    assert t.cos_pitch.dtype == np.float32 and len(set(t.sin_pitch.tolist())) == len(t.pitch) > 1

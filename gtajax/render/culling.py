@@ -59,8 +59,7 @@ def can_show(tables, pitch, sc):
       all over the box, which puts it outside the frustum's left plane.
     """
     n = tables.resolution
-    th = jnp.asarray(tables.pitch)[pitch]
-    ct, st = jnp.cos(th), jnp.sin(th)
+    ct, st = jnp.asarray(tables.cos_pitch)[pitch], jnp.asarray(tables.sin_pitch)[pitch]
     z_max = functools.reduce(jnp.maximum, [ct * sc[f] - st * sc[y] for f in (F_LO, F_HI) for y in (Y_LO, Y_HI)])
     rect = (sc[U1] >= 0) & (sc[U0] <= n) & (sc[V1] >= 0) & (sc[V0] <= n)
     return (sc[Y_LO] < _HIDDEN_Y / 2) & (z_max >= -BEHIND) & rect

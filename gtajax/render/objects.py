@@ -58,6 +58,9 @@ class RayTables:
         self.up = up  # [4, H]
         self.inv_u, self.inv_fwd, self.inv_up = _inverse(u), _inverse(fwd), _inverse(up)
         self.pitch = np.radians(camera.PITCH_DEG).astype(np.float32)
+        # cos and sin of each pitch as tables: computed per box they were XLA's costliest scalar
+        # maths, repeated in every fusion that reads a corner (XLA's own values, tests/test_render.py)
+        self.cos_pitch, self.sin_pitch = np.cos(self.pitch), np.sin(self.pitch)
         self.tan = float(np.tan(np.radians(camera.FOV_DEG) / 2))
 
 
@@ -76,9 +79,9 @@ def object_scalars(tables: RayTables, cam, yaw, pitch, lo, hi, rgb, cls, visible
     with u > 0 / u < 0, top / bottom, the two forward faces).  A hidden box gets an empty
     vertical slab, so the pixel pass needs no visibility test.
     """
-    th = jnp.asarray(tables.pitch)[pitch]
     box = _camera_box(tables, cam, yaw, lo, hi)
-    u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.cos(th), jnp.sin(th))
+    u0, u1, v0, v1, z_min, small = _projected_rect(tables, *box, jnp.asarray(tables.cos_pitch)[pitch],
+                                                   jnp.asarray(tables.sin_pitch)[pitch])
     y_lo, y_hi = box[4], box[5]
     # a box holding the camera (closed: its surface too) shows nothing from inside; hiding it
     # lets the pixel pass drop its near > 0 test (see _lines_body)
