@@ -67,9 +67,10 @@ def _identity(x):
 
 def pack_frame(rgbc, depth, target):
     """uint32 [H, W] from packed rgb888+class, depth (m) and a bool target mask."""
-    r5 = (rgbc >> 3) & 31
-    g6 = (rgbc >> 10) & 63
-    b5 = (rgbc >> 19) & 31
+    x = rgbc >> 3  # rgbc read once: XLA then fuses the frame cache's gather into this pass
+    r5 = x & 31
+    g6 = (x >> 7) & 63
+    b5 = (x >> 16) & 31
     mm = jnp.clip(jnp.round(depth * DEPTH_SCALE), 0, DEPTH_MAX_UNITS).astype(jnp.uint32)
     return r5 | (g6 << 5) | (b5 << 11) | (mm << 16) | (target.astype(jnp.uint32) << 31)
 
