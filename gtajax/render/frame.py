@@ -188,9 +188,11 @@ def _culled(tables, pixels, with_classes, shared, per_frame):
 
 
 def static_view(cache_rgbc, cache_depth, pose, resolution: int, with_classes: bool):
-    """The frame of a pose with no object in it: its packed static pixels, whose target mask is
-    empty (no static voxel has an object class, and a target that shows in none of a frame's
-    tiles puts its subpixel label in none of them: ``culling.tile_show``)."""
+    """The frame of a pose with no object in it: its packed static pixels, the target mask empty.
+    It is also every tile's pixels in which no box can show (``culling.tile_show``): no static
+    voxel has an object class, and the target's subpixel label lies in the rows and columns of its
+    corners' rectangle, and only for a SMALL box (in front of the camera, not hidden), so a target
+    culled from a tile has no label there."""
     rgbc, depth = static_cached(cache_rgbc, cache_depth, pose, resolution)
     px = pack_frame(rgbc, depth, jnp.zeros(rgbc.shape, bool))
     return (px, (rgbc >> 24).astype(jnp.uint8)) if with_classes else px
