@@ -182,9 +182,9 @@ COST_PARTS = ("rollout", "learn", "env", "policy_forward", "total")
 
 def _costs(tr, state, progs):
     """The limit: FLOPs and bytes per env step of each compiled program (``progs``, plus the
-    policy's own step), and the cost analysis's bookkeeping.  The env step's FLOPs count its
-    culled frame pass at all seven objects (XLA counts a ``switch`` at its largest branch), an
-    upper bound; its bytes are the per-frame pass's (below).
+    policy's own step), and the cost analysis's bookkeeping.  The env step's FLOPs and bytes are
+    the per-frame pass's, every frame composing all seven objects (an upper bound on the culled
+    pass's, whose loop XLA counts once; below).
 
     Under shard_map the compiled module is the per-device SPMD program, so XLA's cost analysis
     counts ONE device's share (checked: quick config, 16 envs, rollout 7.1e7 FLOPs at 1 device,
@@ -201,17 +201,21 @@ def _costs(tr, state, progs):
     costs = {k: program_cost(f) for k, f in progs.items()}
     per_step = {k: {"flops": c["flops"] * nd / steps, "bytes": c["bytes accessed"] * nd / steps}
                 for k, c in costs.items()}
-    # the env's frame pass is culled (gtajax.render.culling), and XLA's bytes count its gathers'
-    # whole operand, the frame cache, once per chunk: the bytes of the env step are taken from
-    # the same step traced with the per-frame pass, in every program that steps the env
+    # the env's frame pass is culled (gtajax.render.culling): its chunk loop starts at a count
+    # known at run time, so it is counted once, and XLA's bytes count its gathers' whole operand,
+    # the frame cache, once per chunk.  The env step's FLOPs and bytes are taken from the same
+    # step traced with the per-frame pass, in every program that steps the env
     from gtajax.render import culling
 
     with culling.per_frame():
         env_pf = program_cost(_env_only(tr, tr.cfg).lower(state.env_state, tr.env_params, jax.random.PRNGKey(1))
                               .compile())
-    excess = per_step["env"]["bytes"] - env_pf["bytes accessed"] * nd / steps
-    for k in ("rollout", "env", "total"):
-        per_step[k]["bytes"] -= excess
+    with_env = ("rollout", "env", "total")
+    for m, key in (("flops", "flops"), ("bytes", "bytes accessed")):
+        excess = per_step["env"][m] - env_pf[key] * nd / steps
+        for k in with_env:
+            per_step[k][m] -= excess
+    culled_loops = costs["env"]["unknown_trip_counts"] - env_pf["unknown_trip_counts"]  # one per env step traced
     pcfg = tr.policy_cfg  # the policy alone: the agent's step (learn/agent.act, greedy), whole batch, one device
 
     def policy_step(params, cobs, hidden, reset, embeddings):
@@ -230,7 +234,10 @@ def _costs(tr, state, progs):
             "scope": f"per-device SPMD program x {nd} devices" if nd > 1 else "one device",
             "loop_aware": all(c["loop_aware"] for c in costs.values()),
             "loops": {k: c["loops"] for k, c in costs.items()},
-            "unknown_trip_counts": sum(c["unknown_trip_counts"] for c in costs.values()),
+            # loops counted once and not corrected for: the culled pass's, replaced by the per-frame
+            # pass's cost above, are not among them
+            "unknown_trip_counts": sum(c["unknown_trip_counts"] for c in costs.values()) - len(with_env) * culled_loops,
+            "culled_loops_replaced": len(with_env) * culled_loops,
             # XLA's raw figures (loop bodies once), per program call, per device
             "xla_raw_flops": {k: c["xla_flops"] for k, c in costs.items()},
             "errors": {k: c["loop_aware_error"] for k, c in costs.items() if "loop_aware_error" in c},
