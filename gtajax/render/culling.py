@@ -126,44 +126,38 @@ def chunk_size(batch: int, tiles: int = 1) -> int:
     return c * tiles
 
 
-def culled_frames(pass_of, count, num_objects: int, shared, out_like, tiles: int = 1, base=None):
+def culled_frames(pass_of, count, num_objects: int, shared, base, tiles: int = 1):
     """The batch's units (tiles, or whole frames), each composed over its showable objects only.
 
     Args:
       pass_of: ``pass_of(k, shared, ids)`` → a pytree of [C, …] arrays: the pass over the units
         ``ids`` [C] (an id ≥ B is padding: clip its reads), composing each unit's first ``k``
-        showable objects in their order (:func:`showable_order`).
+        (≥ 1) showable objects in their order (:func:`showable_order`).
       count: int [B], each unit's showable objects; num_objects: the most there can be.
       shared: the pass's other arguments.
-      out_like: pytree of ShapeDtypeStructs of one unit's outputs.
+      base: pytree of [B, …]: every unit's outputs were it to show nothing.  The units that show
+        nothing keep it; the loop runs only the chunks with objects (they sort last, so it starts
+        after the others), which overwrite theirs.  A pass that writes the whole batch at once
+        costs less than gathering, passing and scattering most of it chunk by chunk
+        (docs/performance_notes.md).
       tiles: units per frame (the chunks hold whole frames' worth of them).
-      base: optional pytree of [B, …]: every unit's outputs were it to show nothing, what
-        ``pass_of(0, …)`` gives.  The units that show nothing then take it as it is and the loop
-        runs only the chunks with objects (they sort first, so the loop starts after them), which
-        overwrite theirs.  A pass that writes the whole batch at once costs less than gathering,
-        passing and scattering most of it chunk by chunk (docs/performance_notes.md).
     """
-    b = count.shape[0]
     order, branch, sizes = schedule(count, num_objects, tiles)
     chunks = branch.shape[0]
     c = order.shape[0] // chunks
-    skip = base is not None and sizes[0] == 0  # the base holds the units that show nothing
-    branches = [functools.partial(pass_of, k) for k in sizes[int(skip):]]
+    first = int(sizes[0] == 0)  # a chunk whose pass composes nothing keeps the base
+    branches = [functools.partial(pass_of, k) for k in sizes[first:]]
+    if not branches:
+        return base
 
     def one_chunk(j, out):
         ids = jax.lax.dynamic_slice_in_dim(order, j * c, c)
         # not fenced: the scatter writes the pass's pixels straight into the batch's frames (a
         # fenced pass, then a scatter of its buffer, was 9 % slower on 2 devices, 3 % on 1)
-        units = jax.lax.switch(branch[j] - int(skip), branches, shared, ids)
+        units = jax.lax.switch(branch[j] - first, branches, shared, ids)
         return jax.tree.map(lambda a, f: a.at[ids].set(f, mode="drop", unique_indices=True), out, units)
 
-    if not skip:
-        out = base if base is not None else jax.tree.map(lambda s: jnp.zeros((b,) + s.shape, s.dtype), out_like)
-        return jax.lax.fori_loop(0, chunks, one_chunk, out)
-    if not branches:
-        return base
-    # the chunks of units that show nothing come first (ascending counts): start after them
-    return jax.lax.fori_loop(jnp.sum(branch == 0), chunks, one_chunk, base)
+    return jax.lax.fori_loop(jnp.sum(branch == 0) if first else 0, chunks, one_chunk, base)
 
 
 def schedule(count, num_objects: int, tiles: int = 1):

@@ -178,12 +178,10 @@ def _culled(tables, pixels, with_classes, shared, per_frame):
         return jax.vmap(tile_pixels, in_axes=(None, None, 0, 0, 0, 0, 0, 0))(
             *shared, take(pose), take(pitch), sck, take(target_sc), take(target_cls), ids % tiles)
 
-    tile_like = jax.eval_shape(tile_pixels, cache_rgbc, cache_depth, pose[0], pitch[0], sc[0][:, :0], target_sc[0],
-                               target_cls[0], jnp.int32(0))
     base = jax.vmap(functools.partial(static_view, resolution=n, with_classes=with_classes), in_axes=(None, None, 0))(
         cache_rgbc, cache_depth, pose)
     base = jax.tree.map(lambda y: y.reshape((b * tiles, rows) + y.shape[2:]), base)
-    out = culling.culled_frames(pass_of, count, sc.shape[2], shared, tile_like, tiles, base=base)
+    out = culling.culled_frames(pass_of, count, sc.shape[2], shared, base, tiles)
     return jax.tree.map(lambda y: y.reshape((b, n) + y.shape[2:]), out)
 
 
