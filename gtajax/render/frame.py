@@ -102,6 +102,13 @@ def static_tile(cache_rgbc, cache_depth, pose, t, rows: int, resolution: int):
             cache_depth.reshape(-1, rows * resolution)[i].reshape(rows, resolution))
 
 
+def showable_tiles(tables, rows: int, cam, yaw, pitch, slots, placement: Placement, target):
+    """:func:`view_scalars` and which boxes may show in each tile of ``rows`` image rows, bool
+    [T, O] (``culling.can_show``, then ``culling.tile_show``): what the culled pass schedules."""
+    sc, target_sc, target_cls = view_scalars(tables, cam, yaw, pitch, slots, placement, target)
+    return sc, target_sc, target_cls, culling.tile_show(tables, rows, sc, culling.can_show(tables, pitch, sc))
+
+
 def view_pixels(tables, resolution, with_classes, cache_rgbc, cache_depth, pose, pitch, sc, target_sc, target_cls,
                 tile=None):
     """One frame's pixels from its boxes' scalars ``sc`` [NUM_SCALARS, k] (any k of them, composed
@@ -160,10 +167,8 @@ def _culled(tables, pixels, with_classes, shared, per_frame):
     n, b = tables.resolution, pose.shape[0]
     rows = culling.tile_rows(n)
     tiles = n // rows
-    sc, target_sc, target_cls = jax.vmap(functools.partial(view_scalars, tables))(cam, yaw, pitch, slots,
-                                                                                   placement, target)
-    show = jax.vmap(functools.partial(culling.can_show, tables))(pitch, sc)
-    show = jax.vmap(functools.partial(culling.tile_show, tables, rows))(sc, show)  # [B, T, O]
+    sc, target_sc, target_cls, show = jax.vmap(functools.partial(showable_tiles, tables, rows))(
+        cam, yaw, pitch, slots, placement, target)  # show [B, T, O]
     columns, count = culling.showable_order(show.reshape(b * tiles, -1))
     boxes = jnp.swapaxes(sc, 1, 2)  # [B, O, NUM_SCALARS]: a box's scalars in one row, for the gathers
 
