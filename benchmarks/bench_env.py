@@ -163,7 +163,7 @@ def rollout_fn(env, steps: int, mesh=None):
                                  check_vma=False))
 
 
-def _mesh(batch, devices):
+def device_mesh(batch, devices):
     """A 1-D mesh over ``devices`` host devices (None: one device, or a batch they do not divide)."""
     n = min(devices, len(jax.devices()))
     if n <= 1 or batch % n:
@@ -178,7 +178,7 @@ def prepare_jax(env, batch, steps, seed=0, devices=1):
     params = env.default_params()
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    mesh = _mesh(batch, devices)
+    mesh = device_mesh(batch, devices)
     if mesh is not None:
         from jax.sharding import NamedSharding, PartitionSpec as P
 
@@ -259,7 +259,7 @@ def limits(env, batch: int, steps: int, devices: int, sps: float, quick: bool) -
 
     params = env.default_params()
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), batch), params)
-    mesh = _mesh(batch, devices)
+    mesh = device_mesh(batch, devices)
     if mesh is not None:  # laid out as time_jax lays them out: the program is the same
         from jax.sharding import NamedSharding, PartitionSpec as P
 
@@ -305,15 +305,16 @@ def composed_objects(env, states, params, devices: int) -> float:
     per tile of ``culling.tile_rows`` rows (``gtajax.render.culling.composed``; each device
     schedules its own share of the batch), averaged over the tiles, so one object over a whole
     frame counts 1."""
-    from gtajax.render.frame import ray_tables, view_scalars
+    from gtajax.render.frame import ray_tables, showable_tiles
 
     b, tables = params.bank, ray_tables(env.config.resolution)
     rows = culling.tile_rows(env.config.resolution)
     tiles = env.config.resolution // rows
 
     def count(st):
-        sc, _, _ = view_scalars(tables, b.cams[st.cell], st.yaw, st.pitch, b.slots[st.kitchen], st.placement, st.target)
-        return culling.tile_show(tables, rows, sc, culling.can_show(tables, st.pitch, sc)).sum(-1)  # [T]
+        show = showable_tiles(tables, rows, b.cams[st.cell], st.yaw, st.pitch, b.slots[st.kitchen], st.placement,
+                              st.target)[3]
+        return show.sum(-1)  # [T]
 
     counts = jax.jit(jax.vmap(count))(jax.device_get(states))
     per_device = jnp.split(counts, devices)

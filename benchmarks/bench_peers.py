@@ -97,14 +97,15 @@ def _prepare_peer(init, run, batch: int, steps: int, devices: int):
 
     import jax
 
+    from benchmarks.bench_env import device_mesh
+
     ts = init(batch)
     body = functools.partial(run, steps=steps)
-    if devices == 1:
+    mesh = device_mesh(batch, devices)  # the mesh bench_env splits gtajax's batch over
+    if mesh is None:
         fn = jax.jit(body)
     else:
         from jax.sharding import NamedSharding, PartitionSpec as P
-
-        mesh = jax.make_mesh((devices,), ("d",), devices=jax.devices()[:devices])
 
         def split(ts, key):  # each device its own envs and its own key, as bench_env splits gtajax's
             ts, out = body(ts, jax.random.fold_in(key, jax.lax.axis_index("d")))
