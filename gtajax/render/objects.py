@@ -192,7 +192,7 @@ def _row_table(table, pitch, t, rows):
     return table.reshape(table.shape[0], -1, rows)[pitch, t][None, :]
 
 
-def _tile_rows(n: int, t, rows):
+def _row_indices(n: int, t, rows):
     """The image rows of a tile (all n without one), int32 [rows]."""
     return jnp.arange(n, dtype=jnp.int32) if rows is None else t * rows + jnp.arange(rows, dtype=jnp.int32)
 
@@ -209,7 +209,7 @@ def _lines_body(tables, rows, pitch, sc, t=None):
     up_pos = _row_table(tables.up > 0, pitch, t, rows)
     fw_pos = _row_table(tables.fwd > 0, pitch, t, rows)
     idx = jnp.arange(n, dtype=jnp.float32)[None, :]
-    ridx = _tile_rows(n, t, rows).astype(jnp.float32)[None, :]
+    ridx = _row_indices(n, t, rows).astype(jnp.float32)[None, :]
     cn, cf = _interval(s(LAT_LO) * iu, s(LAT_HI) * iu)
     fn, ff = _interval(s(F_LO) * ifw, s(F_HI) * ifw)
     vn, vf = _interval(s(Y_LO) * iup, s(Y_HI) * iup)
@@ -294,7 +294,7 @@ def subpixel_pixel(tables: RayTables, depth, s, tile=None):
     r = jnp.where(s[SMALL] > 0, jnp.floor((s[V0] + s[V1]) / 2).astype(jnp.int32), -1)
     c = jnp.floor((s[U0] + s[U1]) / 2).astype(jnp.int32)
     idx = jnp.arange(n, dtype=jnp.int32)
-    ridx = idx if tile is None else _tile_rows(n, *tile)
+    ridx = idx if tile is None else _row_indices(n, *tile)
     return (ridx == r)[:, None] & (idx == c)[None, :] & (s[Z_MIN] < depth)
 
 
